@@ -1,0 +1,38 @@
+# The two commands (see README): `make lab` and `make test`. Both set up .venv first.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+PORT   ?= 8888
+
+.PHONY: setup lab test build check clean
+
+setup: $(VENV)/.installed
+
+$(VENV)/.installed: requirements.txt pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q -r requirements.txt
+	$(BIN)/python -m pip install -q --no-deps -e .
+	touch $@
+
+# JupyterLab on labs/. Without a display (a server, CI, a container) it runs headless
+# and prints the URL with its token; as root it needs --allow-root.
+lab: setup
+	env -u MPLBACKEND $(BIN)/jupyter lab --notebook-dir=labs --port=$(PORT) \
+	  $$( [ -n "$$DISPLAY$$WAYLAND_DISPLAY" ] || [ "$$(uname)" = Darwin ] || echo --no-browser ) \
+	  $$( [ "$$(id -u)" = 0 ] && echo --allow-root )
+
+# The whole suite. pytest's exit code 5 ("no tests collected") is a failure here:
+# a green run must have run something.
+test: setup
+	@$(BIN)/python -m pytest -q -p no:cacheprovider; rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests (is tests/ there?)"; exit 1; fi; \
+	exit $$rc
+
+build: setup
+	$(BIN)/python -m autograder build
+
+check: setup
+	$(BIN)/python -m autograder check
+
+clean:
+	rm -rf $(VENV) grading .pytest_cache

@@ -1,0 +1,1 @@
+"""The course's instructor and TA tool: build, check and grade the labs on nbgrader."""

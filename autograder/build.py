@@ -1,0 +1,70 @@
+"""`build`: solutions/<lab>/<lab>.pct.py -> solutions/<lab>/<lab>.ipynb -> labs/<lab>/.
+
+The release is made by nbgrader's own GenerateAssignment in a scratch course (so the
+build leaves no gradebook behind), then normalised so that building twice, or on
+another machine, gives byte-identical files.
+"""
+from __future__ import annotations
+
+import logging
+import shutil
+import tempfile
+from pathlib import Path
+
+import nbformat
+from nbgrader.converters import GenerateAssignment
+
+from autograder import notebooks
+from autograder.course import LABS, SOLUTIONS, UsageError, coursedir, nbgrader_config
+
+
+def sync_source(lab: str, solutions: Path = SOLUTIONS) -> bool:
+    """Regenerate the instructor .ipynb from its jupytext source; True if it changed."""
+    lab_dir = solutions / lab
+    nb = notebooks.read_source(notebooks.source_path(lab_dir))
+    return notebooks.write(nb, lab_dir / f"{lab}.ipynb")
+
+
+def render_release(lab: str, solutions: Path = SOLUTIONS) -> dict[str, bytes]:
+    """The student release of ``lab`` as {relative path: bytes}, built by nbgrader."""
+    with tempfile.TemporaryDirectory(prefix="orl-build-") as tmp:
+        tmp = Path(tmp)
+        cfg = nbgrader_config(tmp, solutions, tmp / "release", tmp / "gradebook.db")
+        app = GenerateAssignment(coursedir=coursedir(cfg, lab, "."), config=cfg)
+        app.log.setLevel(logging.WARNING)
+        app.force = True
+        try:
+            app.start()
+        except Exception as err:  # nbgrader raises NbGraderException after logging
+            raise UsageError(f"nbgrader could not generate {lab} from {solutions / lab}: {err}") from err
+        out = tmp / "release" / lab
+        files = {}
+        for path in sorted(p for p in out.rglob("*") if p.is_file()):
+            rel = path.relative_to(out).as_posix()
+            if path.suffix == ".ipynb":
+                nb = notebooks.normalise(nbformat.read(path, as_version=4))
+                files[rel] = notebooks.dumps(nb).encode("utf-8")
+            else:
+                files[rel] = path.read_bytes()
+        return files
+
+
+def build_lab(lab: str, solutions: Path = SOLUTIONS, labs: Path = LABS) -> list[str]:
+    """Regenerate the instructor notebook and labs/<lab>/; returns the files that changed."""
+    changed = [f"solutions/{lab}/{lab}.ipynb"] if sync_source(lab, solutions) else []
+    files = render_release(lab, solutions)
+    target = labs / lab
+    for stale in sorted(p for p in target.rglob("*") if p.is_file()) if target.exists() else []:
+        if stale.relative_to(target).as_posix() not in files:
+            stale.unlink()
+            changed.append(f"labs/{lab}/{stale.relative_to(target).as_posix()} (removed)")
+    for rel, content in files.items():
+        path = target / rel
+        if not path.exists() or path.read_bytes() != content:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(content)
+            changed.append(f"labs/{lab}/{rel}")
+    for empty in sorted((p for p in target.rglob("*") if p.is_dir()), reverse=True):
+        if not any(empty.iterdir()):
+            shutil.rmtree(empty)
+    return changed

@@ -1,0 +1,114 @@
+"""Offline datasets: deterministic generators, a byte-stable .npz format, a loader.
+
+Every dataset is a dict of arrays with D4RL-style keys
+``observations, actions, rewards, next_observations, terminals, timeouts``,
+stored as ``data/<name>.npz`` and listed with its SHA-256 in ``data/manifest.json``.
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from labkit.envs import CorridorEnv
+
+KEYS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")
+
+
+def corridor_dataset(seed: int = 0, n_transitions: int = 200, n_cells: int = 8,
+                     logged_actions=(1, 2)) -> dict:
+    """Roll out a cautious logger in ``CorridorEnv``: it only ever waits or steps.
+
+    The logger picks uniformly among ``logged_actions`` (indices into
+    ``CorridorEnv.MOVES``), so "back" and "jump" never appear in the log.
+    """
+    env = CorridorEnv(n_cells=n_cells)
+    rng = np.random.default_rng(seed)
+    rows = {k: [] for k in KEYS}
+    obs, _ = env.reset(seed=seed)
+    while len(rows["actions"]) < n_transitions:
+        action = int(rng.choice(logged_actions))
+        nxt, reward, terminated, truncated, _ = env.step(action)
+        for key, value in zip(KEYS, (obs, action, reward, nxt, terminated, truncated)):
+            rows[key].append(value)
+        obs = env.reset()[0] if (terminated or truncated) else nxt
+    dtypes = (np.int64, np.int64, np.float64, np.int64, bool, bool)
+    return {k: np.asarray(rows[k], dtype=t) for k, t in zip(KEYS, dtypes)}
+
+
+# name -> (generator, keyword arguments); the manifest records both.
+GENERATORS = {
+    "ch02_corridor": (corridor_dataset, {"seed": 17, "n_transitions": 200, "n_cells": 8}),
+}
+
+
+def support_mask(observations, actions, n_states: int, n_actions: int) -> np.ndarray:
+    """Boolean (n_states, n_actions): True where the log holds that (s, a) pair."""
+    mask = np.zeros((n_states, n_actions), dtype=bool)
+    mask[np.asarray(observations), np.asarray(actions)] = True
+    return mask
+
+
+def save_npz(path, arrays: dict) -> None:
+    """Write an .npz that is byte-identical for identical arrays (fixed zip dates)."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for key in sorted(arrays):
+            info = zipfile.ZipInfo(f"{key}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            member = io.BytesIO()
+            np.lib.format.write_array(member, np.ascontiguousarray(arrays[key]), allow_pickle=False)
+            zf.writestr(info, member.getvalue())
+    Path(path).write_bytes(buf.getvalue())
+
+
+def sha256(path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def data_dir() -> Path:
+    """``$LABKIT_DATA`` if set, else the ``data/`` folder next to ``labs/``."""
+    if os.environ.get("LABKIT_DATA"):
+        return Path(os.environ["LABKIT_DATA"])
+    return Path(__file__).resolve().parents[2] / "data"
+
+
+def write_all(directory=None, names=None) -> dict:
+    """Regenerate datasets into ``directory`` and (re)write its manifest; returns it."""
+    directory = Path(directory or data_dir())
+    directory.mkdir(parents=True, exist_ok=True)
+    manifest_path = directory / "manifest.json"
+    manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
+    for name in names or sorted(GENERATORS):
+        fn, kwargs = GENERATORS[name]
+        path = directory / f"{name}.npz"
+        save_npz(path, fn(**kwargs))
+        manifest[f"{name}.npz"] = {"sha256": sha256(path),
+                                   "generator": f"{fn.__module__}:{fn.__name__}",
+                                   "kwargs": kwargs}
+    manifest_path.write_text(json.dumps(dict(sorted(manifest.items())), indent=2) + "\n")
+    return manifest
+
+
+def load_dataset(name: str) -> dict:
+    """Load ``data/<name>.npz`` as a dict of arrays, checking it against the manifest."""
+    directory = data_dir()
+    path = directory / f"{name}.npz"
+    if not path.exists():
+        raise FileNotFoundError(
+            f"{path} is missing. Run `python -m autograder data` from the course repo, "
+            f"or set LABKIT_DATA to the folder that holds {name}.npz.")
+    manifest_path = directory / "manifest.json"
+    if manifest_path.exists():
+        expected = json.loads(manifest_path.read_text()).get(path.name, {}).get("sha256")
+        if expected and expected != sha256(path):
+            raise ValueError(f"{path} does not match data/manifest.json (was it edited?). "
+                             "Regenerate it with `python -m autograder data`.")
+    with np.load(path, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}

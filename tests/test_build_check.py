@@ -1,0 +1,81 @@
+"""build is deterministic and check catches stale labs, leaks and missing metadata."""
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from autograder.build import build_lab
+from autograder.check import run_checks
+from autograder.course import all_labs
+from conftest import LAB, REPO
+
+
+@pytest.fixture
+def course(tmp_path):
+    """A throwaway copy of solutions/, labs/ and data/ (labs/labkit included)."""
+    for name in ("solutions", "labs", "data"):
+        shutil.copytree(REPO / name, tmp_path / name, ignore=shutil.ignore_patterns("__pycache__"))
+    return tmp_path
+
+
+def checks(course):
+    return run_checks(all_labs(course / "solutions"), course / "solutions", course / "labs", course / "data")
+
+
+def test_check_passes_on_the_repo():
+    result = subprocess.run([sys.executable, "-m", "autograder", "check"], cwd=REPO,
+                            capture_output=True, text=True)
+    assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_build_twice_is_byte_identical_and_matches_the_commit(course):
+    git = ["git", "-c", "user.name=t", "-c", "user.email=t@t"]
+    subprocess.run([*git, "init", "-q"], cwd=course, check=True)
+    subprocess.run([*git, "add", "-A"], cwd=course, check=True)
+    subprocess.run([*git, "commit", "-qm", "snapshot"], cwd=course, check=True)
+    for _ in range(2):
+        assert build_lab(LAB, course / "solutions", course / "labs") == [], "build changed committed files"
+    status = subprocess.run(["git", "status", "--porcelain"], cwd=course, capture_output=True, text=True)
+    assert status.stdout == "", f"build left the tree dirty:\n{status.stdout}"
+
+
+def test_check_fails_on_a_leaked_solution_line(course):
+    lab_nb = course / "labs" / LAB / f"{LAB}.ipynb"
+    text = lab_nb.read_text()
+    leaked = "masked = np.where(support, np.asarray(q_next, dtype=float), -np.inf)"
+    assert leaked in (course / "solutions" / LAB / f"{LAB}.pct.py").read_text()
+    (course / "labs" / "labkit" / "cheat.py").write_text(f"    {leaked}  # copied\n")
+    problems = checks(course)
+    assert any("labs/labkit/cheat.py" in p and "leaks a solution line" in p for p in problems), problems
+    assert lab_nb.read_text() == text
+
+
+def test_check_fails_on_a_leaked_hidden_test_in_data(course):
+    (course / "data" / "notes.txt").write_text(
+        'expect_close(answer_next_gap, 0.95 * 11 - 0.95 * 5, "answer_next_gap: the gap is 0.95 x (11 - 5)", atol=1e-6)\n')
+    assert any("notes.txt" in p and "hidden test" in p for p in checks(course))
+
+
+def test_check_fails_on_a_stale_lab(course):
+    src = course / "solutions" / LAB / f"{LAB}.pct.py"
+    src.write_text(src.read_text().replace("GAMMA, RIDGE, N_ITERS, N_FEATURES = 0.9, 0.1, 25, 32",
+                                           "GAMMA, RIDGE, N_ITERS, N_FEATURES = 0.9, 0.1, 30, 32"))
+    problems = checks(course)
+    assert any(f"solutions/{LAB}/{LAB}.ipynb: stale" in p for p in problems), problems
+    build_lab(LAB, course / "solutions", course / "labs")
+    assert checks(course) == []
+
+
+def test_check_fails_on_a_hand_edited_lab(course):
+    lab_nb = course / "labs" / LAB / f"{LAB}.ipynb"
+    lab_nb.write_text(lab_nb.read_text().replace("Chapter 2", "Chapter Two"))
+    assert any(f"labs/{LAB}/{LAB}.ipynb: out of sync" in p for p in checks(course))
+
+
+def test_check_fails_on_missing_metadata(course):
+    src = course / "solutions" / LAB / f"{LAB}.pct.py"
+    src.write_text(src.read_text().replace(
+        '"grade_id": "q4_hidden", "locked": true, "points": 2,', '"grade_id": "q4_hidden", "locked": true,'))
+    problems = checks(course)
+    assert any("q4_hidden" in p and "points > 0" in p for p in problems), problems
