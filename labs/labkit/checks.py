@@ -54,3 +54,52 @@ def expect_close(actual, expected, message: str, atol: float = 1e-6, rtol: float
     assert not bad.any(), (
         f"{message}\n  first mismatch at index {np.argwhere(bad)[0].tolist()}: "
         f"got {actual[bad].ravel()[0]:.6g}, expected {expected[bad].ravel()[0]:.6g}")
+
+
+# --- The grading channel -------------------------------------------------------------
+# Graded cells hand the values they check to the course grader with `record`. The grader
+# re-runs the reference notebook with the same grading seed and compares the two sets of
+# records *outside* the student's kernel, so nothing a notebook does to numpy, to the
+# checks or to IPython can turn a wrong value into points. Outside the grader `record`
+# displays nothing: in JupyterLab and under plain `nbgrader autograde` the in-kernel
+# checks decide, as usual.
+RECORD_MIME = "application/vnd.offline-rl.record+json"
+SEED_ENV, GRADING_ENV = "ORL_GRADING_SEED", "ORL_GRADING"
+DEFAULT_SEED = 20260
+
+
+def grading_rng(salt: str) -> np.random.Generator:
+    """The generator hidden checks draw inputs from: seeded by the grader at grading time."""
+    import os
+    import zlib
+    seed = int(os.environ.get(SEED_ENV, DEFAULT_SEED))
+    return np.random.default_rng([seed, zlib.crc32(salt.encode())])
+
+
+def plain(value):
+    """A JSON-able copy of a checked value: numbers, strings, float arrays, lists of these."""
+    if isinstance(value, (bool, np.bool_)):
+        return {"bool": bool(value)}
+    if isinstance(value, str):
+        return {"str": str(value)}
+    if isinstance(value, (tuple, list)):
+        return {"list": [plain(v) for v in value]}
+    if value is None:
+        return {"none": True}
+    array = np.asarray(value, dtype=float)   # refuses objects that only pretend to be numbers
+    return {"shape": list(array.shape), "data": [float(x) if np.isfinite(x) else repr(float(x))
+                                                 for x in array.ravel()]}
+
+
+def record(key: str, value, *, rtol: float = 1e-6, atol: float = 1e-8, hint: str = "") -> None:
+    """Hand ``value`` to the course grader under ``key`` (a no-op outside grading).
+
+    rtol/atol/hint are read from the *reference* run only; ``hint`` is what feedback
+    shows when the value differs (it must not contain a reference value).
+    """
+    import os
+    if os.environ.get(GRADING_ENV) != "1":
+        return
+    from IPython.display import display
+    display({RECORD_MIME: {"key": key, "value": plain(value), "rtol": rtol, "atol": atol,
+                           "hint": hint}}, raw=True)

@@ -39,7 +39,7 @@ import numpy as np
 import matplotlib.pyplot as plt
 
 from labkit import load_dataset, support_mask, CorridorEnv
-from labkit.checks import expect_array, expect_choice, expect_close, expect_float
+from labkit.checks import expect_array, expect_choice, expect_close, expect_float, grading_rng, record
 from labkit.features import random_relu_features
 from labkit import demos
 
@@ -84,10 +84,12 @@ def naive_td_target(rewards, q_next, terminals, gamma):
 # %% nbgrader={"grade": true, "grade_id": "q1_visible", "locked": true, "points": 1, "schema_version": 3, "solution": false, "task": false}
 # Visible checks for TODO 1: the lecture's state s' with Q = (9, 5, 7), r = 0, gamma = 0.95.
 out = naive_td_target(np.array([0.0]), np.array([[9.0, 5.0, 7.0]]), np.array([False]), 0.95)
+record("q1_visible/lecture", out)
 expect_array(out, (1,), "naive_td_target")
 expect_close(out, [8.55], "naive target should be 0 + 0.95 * max(9, 5, 7) = 8.55: "
              "take the max over actions (axis 1) and multiply by gamma")
 out = naive_td_target(np.array([1.0, 1.0]), np.array([[9.0, 5.0, 7.0]] * 2), np.array([True, False]), 0.95)
+record("q1_visible/terminal", out)
 expect_close(out, [1.0, 9.55], "a terminal transition's target is r alone (no bootstrap); "
              "the non-terminal one is 1 + 0.95 * 9")
 print("TODO 1: visible checks passed; hidden checks run when your notebook is graded.")
@@ -95,22 +97,24 @@ print("TODO 1: visible checks passed; hidden checks run when your notebook is gr
 # %% nbgrader={"grade": true, "grade_id": "q1_hidden", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
 # Hidden checks for TODO 1 run here when your notebook is graded.
 ### BEGIN HIDDEN TESTS
+_rng, _cases = grading_rng("q1_hidden"), []
+for _B, _A in [(7, 3), (32, 5), (1, 4)]:
+    _t = _rng.random(_B) < 0.3
+    _t[0] = True
+    _case = (_rng.normal(size=_B), _rng.normal(2.0, 3.0, size=(_B, _A)), _t, float(_rng.uniform(0.5, 0.99)))
+    _q_before = _case[1].copy()
+    _out = expect_array(naive_td_target(*_case), (_B,), "naive_td_target")
+    assert np.array_equal(_case[1], _q_before), "naive_td_target must not modify q_next in place"
+    record(f"q1_hidden/batch{len(_cases)}", _out,
+           hint="naive_td_target differs from r + gamma * max_a' Q(s', a') on a random batch: "
+                "check max (not mean), gamma, and that terminals do not bootstrap")
+    _cases.append((_case, _out))
+### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
 def _ref_naive(r, q, t, g):
     return r + g * np.where(t, 0.0, q.max(axis=1))
 
-_rng = np.random.default_rng(2024)
-for _B, _A in [(7, 3), (32, 5), (1, 4)]:
-    _r = _rng.normal(size=_B)
-    _q = _rng.normal(2.0, 3.0, size=(_B, _A))
-    _t = _rng.random(_B) < 0.3
-    _t[0] = True
-    _g = float(_rng.uniform(0.5, 0.99))
-    _args = (_r.copy(), _q.copy(), _t.copy(), _g)
-    _out = expect_array(naive_td_target(*_args), (_B,), "naive_td_target")
-    expect_close(_out, _ref_naive(_r, _q, _t, _g),
-                 "naive_td_target differs from r + gamma * max_a' Q(s', a') on a random batch: "
-                 "check max (not mean), gamma, and that terminals do not bootstrap")
-    assert np.array_equal(_args[1], _q), "naive_td_target must not modify q_next in place"
+for (_r, _q, _t, _g), _out in _cases:
+    expect_close(_out, _ref_naive(_r, _q, _t, _g), "naive_td_target differs from the reference on a random batch")
 ### END HIDDEN TESTS
 
 # %% [markdown]
@@ -148,38 +152,43 @@ def in_data_td_target(rewards, q_next, next_support, terminals, gamma):
 # Visible checks for TODO 2: only a1 was logged at s' (true value 5).
 q = np.array([[9.0, 5.0, 7.0]])
 out = in_data_td_target(np.array([0.0]), q, np.array([[False, True, False]]), np.array([False]), 0.95)
+record("q2_visible/lecture", out)
 expect_array(out, (1,), "in_data_td_target")
 expect_close(out, [4.75], "honest target should be 0.95 * Q(s', a1) = 4.75: "
              "max only over actions where next_support is True")
 out = in_data_td_target(np.array([0.5]), np.array([[-3.0, -1.0, 4.0]]),
                         np.array([[True, True, False]]), np.array([False]), 1.0)
+record("q2_visible/negative", out)
 expect_close(out, [-0.5], "with logged values (-3, -1) the honest max is -1, so the target is 0.5 - 1: "
              "an unlogged action must not win the max, and a masked 0 must not either")
 out = in_data_td_target(np.array([2.0]), q, np.array([[False, False, False]]), np.array([False]), 0.95)
+record("q2_visible/no_support", out)
 expect_close(out, [2.0], "a next state with no logged action bootstraps 0, so the target is r")
 print("TODO 2: visible checks passed; hidden checks run when your notebook is graded.")
 
 # %% nbgrader={"grade": true, "grade_id": "q2_hidden", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
 # Hidden checks for TODO 2 run here when your notebook is graded.
 ### BEGIN HIDDEN TESTS
+_rng, _cases = grading_rng("q2_hidden"), []
+for _B, _A in [(9, 3), (40, 6)]:
+    _m = _rng.random((_B, _A)) < 0.4
+    _m[0], _m[1] = False, True                       # a row with no logged action, a full row
+    _t = _rng.random(_B) < 0.2
+    _t[[0, 1, 2]] = False
+    _case = (_rng.normal(size=_B), _rng.normal(-1.0, 3.0, size=(_B, _A)), _m, _t,  # many Q < 0
+             float(_rng.uniform(0.5, 0.99)))
+    _out = expect_array(in_data_td_target(*_case), (_B,), "in_data_td_target")
+    record(f"q2_hidden/batch{len(_cases)}", _out,
+           hint="in_data_td_target differs from the reference on a random batch: max only over "
+                "logged actions, bootstrap 0 where none is logged, no bootstrap at terminals")
+    _cases.append((_case, _out))
+### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
 def _ref_in_data(r, q, m, t, g):
     v = np.where(m.any(axis=1), np.where(m, q, -np.inf).max(axis=1), 0.0)
     return r + g * np.where(t, 0.0, v)
 
-_rng = np.random.default_rng(4048)
-for _B, _A in [(9, 3), (40, 6)]:
-    _r = _rng.normal(size=_B)
-    _q = _rng.normal(-1.0, 3.0, size=(_B, _A))      # many negative values
-    _m = _rng.random((_B, _A)) < 0.4
-    _m[0] = False                                    # a row with no logged action
-    _m[1] = True
-    _t = _rng.random(_B) < 0.2
-    _t[[0, 1, 2]] = False
-    _g = float(_rng.uniform(0.5, 0.99))
-    _out = expect_array(in_data_td_target(_r, _q.copy(), _m.copy(), _t, _g), (_B,), "in_data_td_target")
-    expect_close(_out, _ref_in_data(_r, _q, _m, _t, _g),
-                 "in_data_td_target differs from the reference on a random batch: max only over "
-                 "logged actions, bootstrap 0 where none is logged, no bootstrap at terminals")
+for _case, _out in _cases:
+    expect_close(_out, _ref_in_data(*_case), "in_data_td_target differs from the reference on a random batch")
 ### END HIDDEN TESTS
 
 # %% [markdown]
@@ -234,8 +243,10 @@ print(f"naive {lecture_naive}, honest {lecture_honest}, gap {lecture_gap}, next 
 for _name, _want in [("lecture_naive", 8.55), ("lecture_honest", 4.75),
                      ("lecture_gap", 3.8), ("lecture_next_naive", 10.45)]:
     _got = expect_float(globals()[_name], _name)
+    record(f"q3_visible/{_name}", _got)
     expect_close(_got, _want, f"{_name} should be {_want} as in the lecture")
 out = overestimation(np.array([0.0]), q_lecture, logged_lecture, np.array([False]), 0.95)
+record("q3_visible/overestimation", out)
 expect_array(out, (1,), "overestimation")
 expect_close(out, [3.8], "overestimation is naive minus honest (not the other way round)")
 print("TODO 3: visible checks passed; hidden checks run when your notebook is graded.")
@@ -243,18 +254,18 @@ print("TODO 3: visible checks passed; hidden checks run when your notebook is gr
 # %% nbgrader={"grade": true, "grade_id": "q3_hidden", "locked": true, "points": 1, "schema_version": 3, "solution": false, "task": false}
 # Hidden checks for TODO 3 run here when your notebook is graded.
 ### BEGIN HIDDEN TESTS
-_rng = np.random.default_rng(777)
+_rng = grading_rng("q3_hidden")
 _B, _A = 25, 4
-_r = _rng.normal(size=_B)
-_q = _rng.normal(0.0, 2.0, size=(_B, _A))
 _m = _rng.random((_B, _A)) < 0.5
 _m[:, 0] = True
-_t = _rng.random(_B) < 0.2
-_g = 0.9
-_want = (_r + _g * np.where(_t, 0, _q.max(1))) - (_r + _g * np.where(_t, 0, np.where(_m, _q, -np.inf).max(1)))
-_out = expect_array(overestimation(_r, _q, _m, _t, _g), (_B,), "overestimation")
-expect_close(_out, _want, "overestimation differs from naive minus in-data target on a random batch")
+_case = (_rng.normal(size=_B), _rng.normal(0.0, 2.0, size=(_B, _A)), _m, _rng.random(_B) < 0.2, 0.9)
+_out = expect_array(overestimation(*_case), (_B,), "overestimation")
 assert np.all(_out >= -1e-12), "the naive max can never be below the in-data max: check the sign"
+record("q3_hidden/batch", _out, hint="overestimation differs from naive minus in-data target on a random batch")
+### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
+_r, _q, _m, _t, _g = _case
+_want = (_r + _g * np.where(_t, 0, _q.max(1))) - (_r + _g * np.where(_t, 0, np.where(_m, _q, -np.inf).max(1)))
+expect_close(_out, _want, "overestimation differs from naive minus in-data target on a random batch")
 ### END HIDDEN TESTS
 
 # %% [markdown]
@@ -296,10 +307,13 @@ def max_bias(q_true, noise_std, n_trials, rng):
 # %% nbgrader={"grade": true, "grade_id": "q4_visible", "locked": true, "points": 1, "schema_version": 3, "solution": false, "task": false}
 # Visible checks for TODO 4.
 b = max_bias(np.array([1.0, 2.0, 3.0]), 0.0, 100, np.random.default_rng(0))
-expect_close(expect_float(b, "max_bias"), 0.0, "with no noise the max is exact: bias should be 0")
+record("q4_visible/no_noise", expect_float(b, "max_bias"), atol=1e-9)
+expect_close(b, 0.0, "with no noise the max is exact: bias should be 0")
 b = max_bias(np.array([4.0]), 1.0, 20000, np.random.default_rng(1))
+record("q4_visible/one_action", expect_float(b, "max_bias"), atol=0.05)
 expect_close(b, 0.0, "one action: the max of one unbiased estimate is unbiased (|bias| < 0.05)", atol=0.05)
 b = max_bias(np.array([0.0, 0.0]), 1.0, 20000, np.random.default_rng(2))
+record("q4_visible/two_actions", expect_float(b, "max_bias"), atol=0.03)
 expect_close(b, 1 / np.sqrt(np.pi), "two equal actions with unit noise: E[max of 2 normals] = "
              "1/sqrt(pi) = 0.564; average the per-trial max, then subtract max(q_true)", atol=0.03)
 print("TODO 4: visible checks passed; hidden checks run when your notebook is graded.")
@@ -307,17 +321,23 @@ print("TODO 4: visible checks passed; hidden checks run when your notebook is gr
 # %% nbgrader={"grade": true, "grade_id": "q4_hidden", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
 # Hidden checks for TODO 4 run here when your notebook is graded.
 ### BEGIN HIDDEN TESTS
+_rng, _cases = grading_rng("q4_hidden"), []
+for _A, _s in [(4, 2.0), (8, 0.7), (16, 1.5)]:
+    _q = _rng.normal(0.0, 0.5, size=_A)
+    _q[1:3] = _q[0]                                  # ties, where the bias is largest
+    _got = expect_float(max_bias(_q.copy(), _s, 40_000, np.random.default_rng(_rng.integers(2**32))), "max_bias")
+    # 6 standard errors of a 40k-trial mean of the max (its std is below the noise std).
+    record(f"q4_hidden/A{_A}", _got, atol=6 * _s / np.sqrt(40_000),
+           hint=f"max_bias for {_A} actions and noise {_s} is off: average the per-trial max over "
+                "noisy copies, then subtract the true max")
+    _cases.append((_q, _s, _got))
+### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
 def _ref_bias(q, s, n, rng):
     return float((q + rng.normal(0.0, s, size=(n, q.size))).max(1).mean() - q.max())
 
-for _seed, _q, _s in [(11, np.array([1.0, 0.5, 0.9, 0.2]), 2.0),
-                      (12, np.linspace(-1.0, 1.0, 8), 0.7),
-                      (13, np.full(16, 3.0), 1.5)]:
-    _want = _ref_bias(_q, _s, 400_000, np.random.default_rng(_seed))
-    _got = expect_float(max_bias(_q.copy(), _s, 40_000, np.random.default_rng(_seed + 100)), "max_bias")
-    # 6 standard errors of a 40k-trial mean of the max (its std is below the noise std).
-    expect_close(_got, _want, f"max_bias for {_q.size} actions and noise {_s} is off: average the "
-                 "per-trial max over noisy copies, then subtract the true max", atol=6 * _s / np.sqrt(40_000))
+for _q, _s, _got in _cases:
+    expect_close(_got, _ref_bias(_q, _s, 400_000, np.random.default_rng(0)), "max_bias is off on a random case",
+                 atol=6 * _s / np.sqrt(40_000))
 ### END HIDDEN TESTS
 
 # %% [markdown]
@@ -433,17 +453,35 @@ _args = dict(phi_sa=np.array([[1.0]]), phi_next=np.array([[[1.0], [2.0]]]), rewa
 res = fitted_q_iteration(**_args, in_sample=False)
 assert isinstance(res, tuple) and len(res) == 2, "fitted_q_iteration should return (w, mean_targets)"
 w, tgt = res
+record("q5_visible/naive", tgt)
 expect_array(np.asarray(w, float), (1,), "w")
 expect_array(tgt, (4,), "mean_targets")
 expect_close(tgt, [1, 2, 3, 4], "naive targets should be 1, 2, 3, 4: record the mean target *before* "
              "each refit, starting from w = 0, and max over both actions")
-expect_close(fitted_q_iteration(**_args, in_sample=True)[1], [1, 1.5, 1.75, 1.875],
+tgt = fitted_q_iteration(**_args, in_sample=True)[1]
+record("q5_visible/in_data", tgt)
+expect_close(tgt, [1, 1.5, 1.75, 1.875],
              "in-data targets should be 1, 1.5, 1.75, 1.875: only the logged action is maxed over")
 print("TODO 5: visible checks passed; hidden checks run when your notebook is graded.")
 
 # %% nbgrader={"grade": true, "grade_id": "q5_hidden", "locked": true, "points": 3, "schema_version": 3, "solution": false, "task": false}
 # Hidden checks for TODO 5 run here when your notebook is graded.
 ### BEGIN HIDDEN TESTS
+_rng, _cases = grading_rng("q5_hidden"), []
+_B, _A, _H = 30, 3, 5
+_m = _rng.random((_B, _A)) < 0.5
+_m[:, 1] = True
+_case = (_rng.random((_B, _H)), _rng.random((_B, _A, _H)) * 1.5, _rng.normal(size=_B),
+         _rng.random(_B) < 0.2, _m, 0.8, 6, 0.5)
+for _ins in (False, True):
+    _w, _y = fitted_q_iteration(*_case, _ins)
+    expect_array(_y, (6,), "mean_targets")
+    _hint = (f"fitted_q_iteration(in_sample={_ins}) differs from the reference on random features: "
+             "check the ridge term, terminals, which max you use, and when you record the mean target")
+    record(f"q5_hidden/targets_in_sample_{_ins}", _y, hint=_hint)
+    record(f"q5_hidden/w_in_sample_{_ins}", np.asarray(_w, dtype=float), hint=_hint)
+    _cases.append((_ins, _w, _y))
+### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
 def _ref_fqi(P, P2, r, t, m, g, n, lam, ins):
     G = P.T @ P + lam * np.eye(P.shape[1])
     w, out = np.zeros(P.shape[1]), []
@@ -455,22 +493,10 @@ def _ref_fqi(P, P2, r, t, m, g, n, lam, ins):
         w = np.linalg.solve(G, P.T @ y)
     return w, np.array(out)
 
-_rng = np.random.default_rng(99)
-_B, _A, _H = 30, 3, 5
-_P = _rng.random((_B, _H))
-_P2 = _rng.random((_B, _A, _H)) * 1.5
-_r = _rng.normal(size=_B)
-_t = _rng.random(_B) < 0.2
-_m = _rng.random((_B, _A)) < 0.5
-_m[:, 1] = True
-for _ins in (False, True):
-    _w_ref, _y_ref = _ref_fqi(_P, _P2, _r, _t, _m, 0.8, 6, 0.5, _ins)
-    _w, _y = fitted_q_iteration(_P, _P2, _r, _t, _m, 0.8, 6, 0.5, _ins)
-    expect_array(_y, (6,), "mean_targets")
-    expect_close(_y, _y_ref, f"fitted_q_iteration(in_sample={_ins}) targets differ from the reference: "
-                 "check the ridge term, terminals and which max you use", rtol=1e-6, atol=1e-8)
-    expect_close(_w, _w_ref, f"fitted_q_iteration(in_sample={_ins}) final w differs from the reference",
-                 rtol=1e-6, atol=1e-8)
+for _ins, _w, _y in _cases:
+    _w_ref, _y_ref = _ref_fqi(*_case, _ins)
+    expect_close(_y, _y_ref, f"fitted_q_iteration(in_sample={_ins}) targets differ from the reference")
+    expect_close(_w, _w_ref, f"fitted_q_iteration(in_sample={_ins}) final w differs from the reference")
 ### END HIDDEN TESTS
 
 # %% [markdown]
@@ -520,6 +546,8 @@ print(f"in-data ever above the bound: {int((finals[:, 1] > value_bound).sum())}/
 # Visible checks: the spiral, measured with your fitted_q_iteration.
 expect_array(naive_curve, (N_ITERS,), "naive_curve")
 expect_array(in_data_curve, (N_ITERS,), "in_data_curve")
+record("q6_spiral/naive_curve", naive_curve, hint="naive FQI on the corridor log differs from the reference")
+record("q6_spiral/in_data_curve", in_data_curve, hint="in-data FQI on the corridor log differs from the reference")
 assert naive_curve[-1] > value_bound, (
     f"naive FQI should end above r_max/(1-gamma) = {value_bound:g} (a value no policy can earn); "
     f"got {naive_curve[-1]:.3g}: does your naive target max over all actions?")
@@ -529,6 +557,7 @@ assert in_data_curve.max() <= value_bound, (
     "does your in-data target ignore unlogged actions?")
 print("The spiral: visible checks passed; hidden checks run when your notebook is graded.")
 ### BEGIN HIDDEN TESTS
+### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
 _, _y_ref = _ref_fqi(phi_sa, phi_next, data["rewards"], data["terminals"], next_support,
                      GAMMA, N_ITERS, RIDGE, True)
 expect_close(in_data_curve, _y_ref, "in-data FQI on the corridor log differs from the reference", rtol=1e-6)
@@ -572,9 +601,11 @@ answer_bias_question = "C"
 ### END SOLUTION
 
 # %% nbgrader={"grade": true, "grade_id": "q7_check", "locked": true, "points": 1, "schema_version": 3, "solution": false, "task": false}
-expect_choice(answer_bias_question, ("A", "B", "C", "D"), "answer_bias_question")
+record("q7", expect_choice(answer_bias_question, ("A", "B", "C", "D"), "answer_bias_question"),
+       hint="not quite: reread why unbiased noise becomes a bias under a max")
 print("Question 1: your answer is recorded; it is checked when your notebook is graded.")
 ### BEGIN HIDDEN TESTS
+### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
 assert answer_bias_question == "C", (
     "not quite: unbiased noise becomes a bias because the max picks the luckiest error, "
     "and offline nothing corrects it")
@@ -594,9 +625,11 @@ answer_next_gap = float(overestimation(np.array([0.0]), np.array([[11.0, 5.0, 7.
 ### END SOLUTION
 
 # %% nbgrader={"grade": true, "grade_id": "q8_check", "locked": true, "points": 1, "schema_version": 3, "solution": false, "task": false}
-expect_float(answer_next_gap, "answer_next_gap")
+record("q8", expect_float(answer_next_gap, "answer_next_gap"), atol=1e-6,
+       hint="not quite: compare the naive and the honest target after the extrapolation")
 print("Question 2: your answer is recorded; it is checked when your notebook is graded.")
 ### BEGIN HIDDEN TESTS
+### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
 expect_close(answer_next_gap, 0.95 * 11 - 0.95 * 5, "answer_next_gap: the gap is 0.95 x (11 - 5)", atol=1e-6)
 ### END HIDDEN TESTS
 
