@@ -1,6 +1,8 @@
 """`check`: labs/ in sync with solutions/, no secret text outside solutions/, metadata complete."""
 from __future__ import annotations
 
+import builtins
+import keyword
 import re
 from pathlib import Path
 
@@ -20,6 +22,15 @@ def canonical(line: str) -> str:
     """A line without its trailing comment and with runs of spaces collapsed."""
     code = line.split("  #")[0] if not line.lstrip().startswith("#") else line
     return " ".join(code.split())
+
+
+GENERIC = set(keyword.kwlist) | set(dir(builtins)) | {"np", "self", "plt", "_"}
+
+
+def distinctive(line: str) -> bool:
+    """Long enough, and naming something beyond keywords and builtins (not `for _ in range(3):`)."""
+    names = re.findall(r"[A-Za-z_][A-Za-z0-9_]*", line)
+    return len(line) >= MIN_SECRET_LEN and any(n not in GENERIC and len(n) > 1 for n in names)
 
 
 def secret_lines(nb) -> dict[str, str]:
@@ -42,7 +53,7 @@ def secret_lines(nb) -> dict[str, str]:
                 continue
             if kind is None:
                 public.add(stripped)
-            elif len(stripped) >= MIN_SECRET_LEN and not stripped.startswith("#"):
+            elif distinctive(stripped) and not stripped.startswith("#"):
                 secret.setdefault(stripped, kind)
     return {line: kind for line, kind in secret.items() if line not in public}
 
@@ -81,6 +92,29 @@ def metadata_problems(lab: str, nb) -> list[str]:
                 points += meta["points"]
     if points == 0:
         problems.append(f"{where}: no graded cells, so the lab cannot be graded")
+    return problems + convention_problems(lab, nb)
+
+
+def convention_problems(lab: str, nb) -> list[str]:
+    """The grading convention (README): graded cells record; hidden probes hold no reference."""
+    where = f"solutions/{lab}/{lab}.pct.py"
+    problems = []
+    for cell in nb.cells:
+        meta = cell.metadata.get("nbgrader", {})
+        gid = meta.get("grade_id")
+        if not meta.get("grade") or cell.cell_type != "code":
+            continue
+        if "record(" not in cell.source:
+            problems.append(f"{where} ({gid}): a graded cell must hand its values to the grader with record(...)")
+        if "### BEGIN HIDDEN TESTS" not in cell.source:
+            continue
+        hidden = cell.source.split("### BEGIN HIDDEN TESTS", 1)[1].split("### END HIDDEN TESTS", 1)[0]
+        probe = hidden.split("### REFERENCE", 1)[0]
+        if "### REFERENCE" not in hidden:
+            problems.append(f"{where} ({gid}): a hidden block needs a '### REFERENCE' part for plain nbgrader")
+        if re.search(r"\bexpect_close\(|\b_ref_\w*\(|assert\s+\w+\s*==", probe):
+            problems.append(f"{where} ({gid}): the probe part of a hidden block compares with a reference; "
+                            "move comparisons after '### REFERENCE' (the grader never runs them in a kernel)")
     return problems
 
 

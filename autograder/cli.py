@@ -31,8 +31,32 @@ def cmd_check(args) -> int:
 def cmd_grade(args) -> int:
     from autograder.grade import grade_lab
     out = Path(args.out) if args.out else Path.cwd() / "grading" / args.lab
-    result = grade_lab(args.lab, Path(args.submissions), out)
-    print(f"graded {len(result)} submission(s) of {args.lab}: {out / 'grades.csv'}")
+    rows = grade_lab(args.lab, Path(args.submissions), out, workers=args.workers, timeout=args.timeout,
+                     memory_mb=args.memory_mb, dask=args.dask, students=args.student, progress=True)
+    counts = {}
+    for row in rows:
+        counts[row["status"]] = counts.get(row["status"], 0) + 1
+    print(f"{args.lab}: {len(rows)} students ({', '.join(f'{v} {k}' for k, v in sorted(counts.items()))}); "
+          f"see {out / 'grades.csv'}, {out / 'summary.md'}, {out / 'feedback'}/")
+    return 0
+
+
+def cmd_grade_all(args) -> int:
+    from autograder.grade import grade_lab
+    root = Path(args.submissions)
+    found = [lab for lab in resolve_labs([]) if (root / lab).is_dir()]
+    if not found:
+        raise UsageError(f"{root} has no folder named after a lab ({', '.join(resolve_labs([]))})")
+    for lab in found:
+        rows = grade_lab(lab, root / lab, Path(args.out) / lab, workers=args.workers, progress=True)
+        print(f"{lab}: {len(rows)} students graded into {Path(args.out) / lab}")
+    return 0
+
+
+def cmd_export(args) -> int:
+    from autograder.export import export_course
+    path = export_course(Path(args.graded), Path(args.to))
+    print(f"wrote {path}")
     return 0
 
 
@@ -56,14 +80,32 @@ def main(argv=None) -> int:
     p = sub.add_parser("check", help="fail if labs/ is stale, leaks a secret, or metadata is missing")
     p.add_argument("labs", nargs="*", help="lab ids (default: all)")
     p.set_defaults(func=cmd_check)
-    p = sub.add_parser("grade", help="grade a folder of submissions into grades.csv")
+    p = sub.add_parser("grade", help="grade a batch of submissions: grades.csv, feedback/, summary.md")
     p.add_argument("lab")
-    p.add_argument("submissions", help="folder: <student>/<lab>/<lab>.ipynb, <student>/<lab>.ipynb "
-                                        "or <student>.ipynb")
+    p.add_argument("submissions", help="a folder (<student>/<lab>/<lab>.ipynb, <student>/*.ipynb, "
+                                        "<student>.ipynb, Canvas downloads) or an LMS .zip")
     p.add_argument("--out", help="output folder (default: ./grading/LAB)")
+    p.add_argument("--workers", type=int, help="worker processes (default: one per core)")
+    p.add_argument("--timeout", type=float, help="seconds per notebook (default: 120)")
+    p.add_argument("--memory-mb", type=int, help="memory cap per kernel in MB (default: 4096; 0 = none)")
+    p.add_argument("--dask", metavar="ADDRESS", help="run the jobs on this Dask scheduler")
+    p.add_argument("--student", action="append", help="(re)grade only this student; repeatable")
     p.set_defaults(func=cmd_grade)
+    p = sub.add_parser("grade-all", help="grade every lab that has a folder in SUBMISSIONS")
+    p.add_argument("submissions", help="a folder holding one sub-folder per lab id")
+    p.add_argument("--out", default="grading", help="output root (default: ./grading)")
+    p.add_argument("--workers", type=int)
+    p.set_defaults(func=cmd_grade_all)
+    p = sub.add_parser("export", help="one course-wide CSV (student x lab totals) for the LMS")
+    p.add_argument("graded", nargs="?", default="grading", help="the output root of grade/grade-all")
+    p.add_argument("--to", default="grading/course_grades.csv")
+    p.set_defaults(func=cmd_export)
     p = sub.add_parser("data", help="regenerate data/ from its generators and update the manifest")
     p.set_defaults(func=cmd_data)
+    p = sub.add_parser("benchmark", help="time serial nbgrader vs this grader vs bare execution",
+                       add_help=False)
+    p.set_defaults(func=lambda a: __import__("autograder.benchmark").benchmark.main(a.rest))
+    p.add_argument("rest", nargs=argparse.REMAINDER)
     args = parser.parse_args(argv)
     try:
         return args.func(args)

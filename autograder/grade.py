@@ -1,100 +1,338 @@
-"""`grade LAB SUBMISSIONS`: autograde a folder of notebooks with nbgrader into grades.csv.
+"""`grade LAB SUBMISSIONS`: grade a batch in parallel, sandboxed, checked outside the kernel.
 
-A first, serial form: one scratch nbgrader course under OUT/course (gradebook,
-submitted/, autograded/), rebuilt on every run, and one CSV row per student.
+The pipeline, per batch:
+1. intake: one notebook per student (folders, flat files, Canvas names, zips), or a reason;
+2. rebuild: each notebook is rebuilt on the source structure (answers from the student,
+   every given and test cell from the source) and scanned for tampering;
+3. execute: in worker processes (or on a Dask cluster), each in a fresh sandboxed kernel
+   with a per-notebook time bound, a memory cap and an output cap; the reference notebook
+   runs the same way with the same grading seed;
+4. judge: in this process, a graded cell earns its points when it raised nothing and its
+   records match the reference run's; tampering and subverted checks are flagged;
+5. record: nbgrader's gradebook, the autograded notebooks and nbgrader's feedback HTML,
+   plus grades.csv, summary.md and a figure.
+Every finished student is saved under OUT/state/ as soon as it is judged, so a re-run
+(after a crash, or with --student) only grades what is new or changed.
 """
 from __future__ import annotations
 
 import csv
+import hashlib
+import json
 import logging
+import os
+import secrets
 import shutil
+import sys
+import tempfile
 import warnings
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict
 from pathlib import Path
 
-from nbgrader.api import Gradebook, MissingEntry
-from sqlalchemy.exc import SAWarning
-from nbgrader.converters import Autograde, GenerateAssignment
+import nbformat
 
-from autograder.course import SOLUTIONS, SOURCE_ONLY, UsageError, coursedir, nbgrader_config
+from autograder import intake, notebooks, trusted
+from autograder.course import DATA, LABS, REPO, SOLUTIONS, UsageError, coursedir, nbgrader_config
+from autograder.sandbox import Limits, Sandbox, python_env_roots
 
-
-def find_submissions(lab: str, folder: Path) -> dict[str, Path | None]:
-    """{student id: notebook path or None} for the layouts TAs get.
-
-    ``<student>/<lab>/<lab>.ipynb`` (nbgrader), ``<student>/<lab>.ipynb`` or
-    ``<student>.ipynb``. A student folder without that notebook maps to None.
-    """
-    if not folder.is_dir():
-        raise UsageError(f"{folder} is not a folder of submissions")
-    found: dict[str, Path | None] = {}
-    for entry in sorted(folder.iterdir()):
-        if entry.name.startswith("."):
-            continue
-        if entry.is_file() and entry.suffix == ".ipynb":
-            found[entry.stem] = entry
-        elif entry.is_dir():
-            candidates = [entry / lab / f"{lab}.ipynb", entry / f"{lab}.ipynb"]
-            found[entry.name] = next((c for c in candidates if c.is_file()), None)
-    if not found:
-        raise UsageError(f"{folder} holds no submissions: expected <student>/{lab}/{lab}.ipynb, "
-                         f"<student>/{lab}.ipynb or <student>.ipynb")
-    return found
+GRADER_VERSION = "2"
+STATUSES = ("graded", "error", "timeout", "missing", "flagged")
 
 
-def _run(app) -> None:
-    app.log.setLevel(logging.ERROR)
-    app.force = True
-    app.start()
+# --- the job a worker runs (a plain function of plain data: also a Dask task) ----------
+
+_MPL_CACHE: Path | None = None
 
 
-def grade_lab(lab: str, submissions: Path, out: Path, solutions: Path = SOLUTIONS) -> list[dict]:
-    """Grade every submission of ``lab``; writes OUT/grades.csv and returns its rows."""
-    if not (solutions / lab / f"{lab}.ipynb").exists():
-        raise UsageError(f"no solution notebook solutions/{lab}/{lab}.ipynb: is {lab!r} a lab id?")
-    students = find_submissions(lab, submissions)
-    course = out / "course"
+def _mpl_cache() -> Path:
+    """A matplotlib font cache built once per worker and copied into each sandbox."""
+    global _MPL_CACHE
+    if _MPL_CACHE is None or not _MPL_CACHE.exists():
+        import subprocess
+        _MPL_CACHE = Path(tempfile.mkdtemp(prefix="orl-mpl-"))
+        subprocess.run([sys.executable, "-c", "import matplotlib.pyplot"], check=False,
+                       env={**os.environ, "MPLCONFIGDIR": str(_MPL_CACHE), "MPLBACKEND": "Agg"},
+                       capture_output=True)
+    return _MPL_CACHE
+
+
+def run_job(job: dict) -> dict:
+    """Execute one prepared notebook in a sandbox; returns the executed notebook and state."""
+    from autograder.execute import run_notebook
+    root = Path(tempfile.mkdtemp(prefix="orl-grade-"))
+    try:
+        sandbox = Sandbox(scratch=root / "job", hide=[Path(p) for p in job["hide"]],
+                          expose=[Path(p) for p in job["expose"]], data_dir=Path(job["data_dir"]),
+                          seed=job["seed"], limits=Limits(**job["limits"]), use_bwrap=job["bwrap"])
+        nb = nbformat.reads(job["notebook"], as_version=4)
+        ex = run_notebook(nb, sandbox, _mpl_cache())
+        return {"student": job["student"], "notebook": nbformat.writes(ex.notebook), "state": ex.state,
+                "reason": ex.reason, "seconds": round(ex.seconds, 2), "audit": ex.audit}
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
+# --- helpers --------------------------------------------------------------------------
+
+def _points(source: nbformat.NotebookNode) -> dict[str, float]:
+    return {m["grade_id"]: float(m["points"]) for m in (trusted.nbgrader_meta(c) for c in source.cells)
+            if m.get("grade")}
+
+
+def _atomic_json(path: Path, data) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, indent=1, ensure_ascii=False))
+    os.replace(tmp, path)
+
+
+def _seed(out: Path) -> int:
+    """The batch's grading seed: drawn once, then kept so regrades are identical."""
+    path = out / "seed.txt"
+    if path.exists():
+        return int(path.read_text().strip())
+    seed = secrets.randbelow(2**31)
+    path.write_text(f"{seed}\n")
+    return seed
+
+
+class Batch:
+    """One lab's grading run into OUT."""
+
+    def __init__(self, lab: str, out: Path, solutions: Path = SOLUTIONS, workers: int | None = None,
+                 limits: Limits | None = None, dask: str | None = None, bwrap: bool | None = None,
+                 hide_extra: list[Path] = ()):
+        self.lab, self.out, self.solutions = lab, out, solutions
+        src = solutions / lab / f"{lab}.ipynb"
+        if not src.exists():
+            raise UsageError(f"no solution notebook {src}: is {lab!r} a lab id? "
+                             f"(labs: {', '.join(p.name for p in solutions.iterdir() if p.is_dir())})")
+        if out.resolve().is_relative_to(solutions.resolve()):
+            raise UsageError(f"--out {out} is inside {solutions}: choose a folder outside solutions/")
+        self.source = nbformat.read(src, as_version=4)
+        from autograder.build import render_release
+        self.release = nbformat.reads(render_release(lab, solutions)[f"{lab}.ipynb"].decode(), as_version=4)
+        self.points = _points(self.source)
+        self.answer_ids = {m["grade_id"] for m in map(trusted.nbgrader_meta, self.source.cells)
+                           if m.get("solution")}
+        self.workers = workers or os.cpu_count() or 1
+        self.limits = limits or Limits()
+        self.dask = dask
+        self.bwrap = bwrap
+        (out / "state").mkdir(parents=True, exist_ok=True)
+        self.seed = _seed(out)
+        self.fingerprint = hashlib.sha256(b"|".join([
+            src.read_bytes(), GRADER_VERSION.encode(), str(self.seed).encode(),
+            json.dumps(asdict(self.limits), sort_keys=True).encode()])).hexdigest()
+        self.hide = [REPO, out.resolve(), Path.home(), Path("/home"), *hide_extra]
+        self.expose = [*python_env_roots(), LABS / "labkit", DATA]
+        # An editable install puts the venv inside the repo: bind it back.
+        if Path(sys.prefix).resolve().is_relative_to(REPO):
+            self.expose.append(Path(sys.prefix).resolve())
+
+    def job(self, student: str, nb: nbformat.NotebookNode) -> dict:
+        nb = trusted.add_tripwires(nb, self.seed)
+        return {"student": student, "notebook": nbformat.writes(nb), "seed": self.seed,
+                "limits": asdict(self.limits), "hide": [str(p) for p in self.hide],
+                "expose": [str(p) for p in self.expose], "data_dir": str(DATA), "bwrap": self.bwrap}
+
+    def reference_records(self) -> dict:
+        """Records of the reference notebook under the grader, cached per fingerprint."""
+        cache = self.out / "state" / "_reference.json"
+        if cache.exists():
+            data = json.loads(cache.read_text())
+            if data.get("fingerprint") == self.fingerprint:
+                return data["records"]
+        built, _ = trusted.rebuild(self.source, self.source, self.release)
+        result = run_job(self.job("_reference", built))
+        executed = nbformat.reads(result["notebook"], as_version=4)
+        failing = [(c.metadata.get("nbgrader", {}).get("grade_id"), o.get("ename"), o.get("evalue"))
+                   for c in executed.cells for o in c.get("outputs", []) if o.get("output_type") == "error"
+                   and not c.get("id", "").startswith(trusted.TRIPWIRE)]
+        if result["state"] != "ok" or failing or trusted.tripwire_flags(executed):
+            raise UsageError(f"the reference notebook solutions/{self.lab}/{self.lab}.ipynb does not run "
+                             f"cleanly under the grader ({result['state']} {result['reason']} {failing[:2]}); "
+                             "run `python -m autograder check` and fix the solution first")
+        records = trusted.records_by_cell(executed)
+        empty = [gid for gid in self.points if not records.get(gid)]
+        if empty:
+            raise UsageError(f"graded cells {empty} of {self.lab} record nothing: every graded cell must "
+                             "call labkit.checks.record (see the README's convention)")
+        _atomic_json(cache, {"fingerprint": self.fingerprint, "records": records})
+        return records
+
+    def judge(self, sub: intake.Submission, result: dict | None, flags: list[str], reference) -> dict:
+        """The row of one student, from a worker's result (or from an intake problem)."""
+        row = {"student": sub.student, "slug": sub.slug, "status": "graded", "reason": "",
+               "note": sub.note, "cells": {}, "flags": list(flags), "seconds": 0.0}
+        if sub.path is None or sub.problem:
+            row["status"] = "missing" if sub.path is None else "error"
+            row["reason"] = sub.problem or "no notebook"
+            return row
+        executed = nbformat.reads(result["notebook"], as_version=4)
+        row["cells"], subverted = trusted.verdicts(executed, reference, self.points)
+        row["seconds"] = result["seconds"]
+        row["flags"] += subverted + trusted.tripwire_flags(executed)
+        row["flags"] += [f"the sandbox refused: {line}" for line in result["audit"]]
+        memory = [trusted.nbgrader_meta(c).get("grade_id") or f"cell {i}" for i, c in enumerate(executed.cells)
+                  if any(o.get("ename") == "MemoryError" or (o.get("name") == "stderr" and
+                         "MemoryError" in str(o.get("text", ""))) for o in c.get("outputs", []))]
+        if result["state"] == "timeout":
+            row["status"], row["reason"] = "timeout", result["reason"]
+        elif memory:
+            row["status"] = "error"
+            row["reason"] = (f"the memory cap of {self.limits.memory_mb} MB was hit in {memory[0]}; "
+                             "the cells before it are graded")
+        elif result["state"] in ("died", "output"):
+            row["status"], row["reason"] = "error", result["reason"]
+        if row["flags"]:
+            row["status"] = "flagged"
+            row["reason"] = "; ".join(dict.fromkeys(row["flags"]))[:500] + (
+                f" [{result['reason']}]" if result["state"] != "ok" else "")
+        row["notebook"] = result["notebook"]
+        return row
+
+
+def _key(batch: Batch, sub: intake.Submission) -> str:
+    content = sub.path.read_bytes() if sub.path else b""
+    return hashlib.sha256(batch.fingerprint.encode() + sub.student.encode() + sub.note.encode()
+                          + sub.problem.encode() + content).hexdigest()
+
+
+def grade_lab(lab: str, submissions: Path, out: Path, solutions: Path = SOLUTIONS, workers: int | None = None,
+              timeout: float | None = None, memory_mb: int | None = None, dask: str | None = None,
+              students: list[str] | None = None, progress: bool = False, bwrap: bool | None = None) -> list[dict]:
+    """Grade every submission of ``lab`` into ``out``; returns the grades.csv rows."""
+    limits = Limits()
+    if timeout:
+        limits.timeout = float(timeout)
+    if memory_mb is not None:
+        limits.memory_mb = int(memory_mb)
+    out.mkdir(parents=True, exist_ok=True)
+    batch = Batch(lab, out, solutions, workers, limits, dask, bwrap, hide_extra=[submissions.resolve()])
+    subs = intake.collect(lab, submissions, out)
+    if students:
+        unknown = sorted(set(students) - {s.student for s in subs})
+        if unknown:
+            raise UsageError(f"--student {', '.join(unknown)}: not among the submissions in {submissions}")
+    reference = batch.reference_records()
+
+    todo, rows = [], {}
+    for sub in subs:
+        state_file = out / "state" / f"{sub.slug}.json"
+        key = _key(batch, sub)
+        if state_file.exists() and not (students and sub.student in students):
+            saved = json.loads(state_file.read_text())
+            if saved.get("key") == key:
+                rows[sub.student] = saved
+                continue
+        if sub.path is not None and not sub.problem:
+            nb, problem = intake.read_notebook(sub.path, lab, batch.answer_ids)
+            if problem:
+                sub.problem = problem
+            else:
+                built, flags = trusted.rebuild(nb, batch.source, batch.release)
+                flags += [f"suspicious code: {f}" for f in trusted.scan(nb, batch.source)]
+                todo.append((sub, key, batch.job(sub.student, built), flags))
+                continue
+        row = batch.judge(sub, None, [], reference)
+        row["key"] = key
+        _atomic_json(state_file, row)
+        rows[sub.student] = row
+
+    for sub, key, result, flags in _execute(batch, todo, progress):
+        row = batch.judge(sub, result, flags, reference)
+        row["key"] = key
+        _atomic_json(out / "state" / f"{sub.slug}.json", row)
+        rows[sub.student] = row
+
+    ordered = [rows[s.student] for s in subs]
+    from autograder.report import write_outputs
+    return write_outputs(batch, ordered)
+
+
+def _execute(batch: Batch, todo: list, progress: bool):
+    """Yield (submission, key, worker result, flags) as jobs finish, in any order."""
+    if not todo:
+        return
+    from tqdm import tqdm
+    bar = tqdm(total=len(todo), desc=f"grading {batch.lab}", unit="nb", disable=not progress,
+               file=sys.stderr)
+    if batch.dask:
+        from distributed import Client, as_completed as dask_completed
+        with Client(batch.dask) as client:
+            futures = {client.submit(run_job, job, pure=False): (sub, key, flags)
+                       for sub, key, job, flags in todo}
+            for future in dask_completed(futures):
+                sub, key, flags = futures[future]
+                bar.update()
+                yield sub, key, _safe(future.result, sub), flags
+    else:
+        import multiprocessing
+        with ProcessPoolExecutor(max_workers=batch.workers,
+                                 mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = {pool.submit(run_job, job): (sub, key, flags) for sub, key, job, flags in todo}
+            for future in as_completed(futures):
+                sub, key, flags = futures[future]
+                bar.update()
+                yield sub, key, _safe(future.result, sub), flags
+    bar.close()
+
+
+def _safe(get, sub) -> dict:
+    """A worker that itself failed gives an `error` row, never a lost batch."""
+    try:
+        return get()
+    except Exception as err:
+        return {"student": sub.student, "notebook": nbformat.writes(nbformat.v4.new_notebook()),
+                "state": "died", "reason": f"the grading worker failed: {type(err).__name__}: {err}"[:300],
+                "seconds": 0.0, "audit": []}
+
+
+# --- plain nbgrader, for comparison (faithfulness tests and the benchmark) --------------
+
+def grade_with_nbgrader(lab: str, submissions: Path, out: Path, solutions: Path = SOLUTIONS) -> dict:
+    """Serial `nbgrader autograde` of <student>/<lab>.ipynb files: {student: {grade_id: score}}."""
+    from nbgrader.api import Gradebook
+    from nbgrader.converters import Autograde, GenerateAssignment
+    from sqlalchemy.exc import SAWarning
+    from autograder.course import SOURCE_ONLY
+
+    course = out / "nbgrader-course"
     shutil.rmtree(course, ignore_errors=True)
     (course / "source").mkdir(parents=True)
     shutil.copytree(solutions / lab, course / "source" / lab, ignore=shutil.ignore_patterns(*SOURCE_ONLY))
     cfg = nbgrader_config(course, course / "source", course / "release", course / "gradebook.db")
-    _run(GenerateAssignment(coursedir=coursedir(cfg, lab, "."), config=cfg))
-
-    status = {}
-    for student, notebook in students.items():
-        if notebook is None:
-            status[student] = ("missing", f"no {lab}.ipynb in the submission")
-            continue
+    for app in [GenerateAssignment(coursedir=coursedir(cfg, lab, "."), config=cfg)]:
+        app.log.setLevel(logging.ERROR)
+        app.force = True
+        app.start()
+    students = {p.stem: p for p in sorted(submissions.glob("*.ipynb"))}
+    for student, path in students.items():
         target = course / "submitted" / student / lab / f"{lab}.ipynb"
         target.parent.mkdir(parents=True)
-        shutil.copyfile(notebook, target)
+        shutil.copyfile(path, target)
+        app = Autograde(coursedir=coursedir(cfg, lab, student), config=cfg)
+        app.log.setLevel(logging.CRITICAL)
+        app.force = True
         try:
-            _run(Autograde(coursedir=coursedir(cfg, lab, student), config=cfg))
-            status[student] = ("graded", "")
-        except Exception as err:  # nbgrader logs and raises on unreadable notebooks
-            status[student] = ("error", f"nbgrader could not grade it: {str(err)[:120]}")
-
-    rows = []
-    warnings.filterwarnings("ignore", category=SAWarning)  # nbgrader's own session noise
+            app.start()
+        except Exception:
+            pass
+    warnings.filterwarnings("ignore", category=SAWarning)
+    scores = {}
     with Gradebook(f"sqlite:///{course / 'gradebook.db'}") as gb:
-        cells = [c.name for c in gb.find_notebook(lab, lab).grade_cells]
-        max_total = sum(c.max_score for c in gb.find_notebook(lab, lab).grade_cells)
-        for student, (state, reason) in status.items():
-            row = {"student_id": student, **{c: "" for c in cells}, "total": 0.0,
-                   "max": max_total, "status": state, "reason": reason}
-            if state == "graded":
-                try:
-                    nb = gb.find_submission_notebook(lab, lab, student)
-                    for grade in nb.grades:
-                        row[grade.name] = grade.score
-                    row["total"] = nb.score
-                    if any(g.score is None for g in nb.grades):
-                        row["status"], row["reason"] = "error", "some cells could not be scored"
-                except MissingEntry:
-                    row["status"], row["reason"] = "error", "nbgrader stored no grades"
-            rows.append(row)
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / "grades.csv", "w", newline="") as fh:
+        for student in students:
+            try:
+                nb = gb.find_submission_notebook(lab, lab, student)
+                scores[student] = {g.name: g.score for g in nb.grades}
+            except Exception:
+                scores[student] = None
+    return scores
+
+
+def write_csv(path: Path, rows: list[dict], cells: list[str]) -> None:
+    with open(path, "w", newline="", encoding="utf-8") as fh:
         writer = csv.DictWriter(fh, fieldnames=["student_id", *cells, "total", "max", "status", "reason"])
         writer.writeheader()
         writer.writerows(rows)
-    return rows

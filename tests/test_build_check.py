@@ -79,3 +79,17 @@ def test_check_fails_on_missing_metadata(course):
         '"grade_id": "q4_hidden", "locked": true, "points": 2,', '"grade_id": "q4_hidden", "locked": true,'))
     problems = checks(course)
     assert any("q4_hidden" in p and "points > 0" in p for p in problems), problems
+
+
+def test_check_enforces_the_grading_convention(course):
+    src = course / "solutions" / LAB / f"{LAB}.pct.py"
+    text = src.read_text()
+    # a hidden probe that compares in the kernel, and a graded cell that records nothing
+    text = text.replace('record("q3_hidden/batch"', 'expect_close(_out, _out, "x")\nrecord("q3_hidden/batch"', 1)
+    text = text.replace('record("q8", expect_float(answer_next_gap, "answer_next_gap"), atol=1e-6,\n'
+                        '       hint="not quite: compare the naive and the honest target after the extrapolation")',
+                        'expect_float(answer_next_gap, "answer_next_gap")')
+    src.write_text(text)
+    problems = checks(course)
+    assert any("q3_hidden" in p and "probe part" in p for p in problems), problems
+    assert any("q8_check" in p and "record(" in p for p in problems), problems

@@ -1,0 +1,141 @@
+"""What a grading run leaves for the TA: nbgrader's gradebook and feedback, grades.csv,
+summary.md and summary.png. Everything is rebuilt from OUT/state/ on every run."""
+from __future__ import annotations
+
+import logging
+import shutil
+import statistics
+import warnings
+from pathlib import Path
+
+import nbformat
+
+from autograder import trusted
+from autograder.course import coursedir, nbgrader_config
+from labkit.checks import RECORD_MIME
+
+
+def _feedback_notebook(row: dict, batch) -> nbformat.NotebookNode:
+    """The executed notebook a student may see: no hidden test text, no reference value."""
+    nb = nbformat.reads(row["notebook"], as_version=4)
+    nb.cells = [c for c in nb.cells if not c.get("id", "").startswith(trusted.TRIPWIRE)]
+    release = {c.id: c for c in batch.release.cells}
+    for cell in nb.cells:
+        if cell.cell_type != "code":
+            continue
+        cell.outputs = [o for o in cell.get("outputs", [])
+                        if not (isinstance(o.get("data"), dict) and RECORD_MIME in o["data"])]
+        meta = trusted.nbgrader_meta(cell)
+        gid = meta.get("grade_id")
+        verdict = row["cells"].get(gid)
+        if cell.id in release and (meta.get("grade") or meta.get("locked")):
+            hidden = trusted.HIDDEN_BEGIN in cell.source
+            cell.source = release[cell.id].source
+            if hidden:   # its traceback would quote the hidden lines: say it in words instead
+                cell.outputs = []
+        if verdict:
+            text = ("✔ passed" if verdict["passed"] else f"✘ failed: {verdict['message']}")
+            cell.outputs.append(nbformat.v4.new_output("stream", name="stdout",
+                                                       text=f"[course grader] {gid}: {text}\n"))
+    return nb
+
+
+def _gradebook_and_feedback(batch, rows: list[dict]) -> None:
+    from nbgrader.api import Gradebook
+    from nbgrader.converters import GenerateAssignment, GenerateFeedback
+    from sqlalchemy.exc import SAWarning
+    from autograder.course import SOURCE_ONLY
+
+    warnings.filterwarnings("ignore", category=SAWarning)   # nbgrader's own session noise
+    lab, out = batch.lab, batch.out
+    course = out / "course"
+    shutil.rmtree(course, ignore_errors=True)
+    (course / "source").mkdir(parents=True)
+    shutil.copytree(batch.solutions / lab, course / "source" / lab,
+                    ignore=shutil.ignore_patterns(*SOURCE_ONLY))
+    cfg = nbgrader_config(course, course / "source", course / "release", course / "gradebook.db")
+    app = GenerateAssignment(coursedir=coursedir(cfg, lab, "."), config=cfg)
+    app.log.setLevel(logging.ERROR)
+    app.force = True
+    app.start()
+    graded = [r for r in rows if r.get("notebook")]
+    with Gradebook(f"sqlite:///{course / 'gradebook.db'}") as gb:
+        for row in graded:
+            gb.update_or_create_student(row["slug"], first_name=row["student"])
+            gb.update_or_create_submission(lab, row["slug"])
+            for name, verdict in row["cells"].items():
+                grade = gb.find_grade(name, lab, lab, row["slug"])
+                grade.auto_score = verdict["score"]
+            target = course / "autograded" / row["slug"] / lab / f"{lab}.ipynb"
+            target.parent.mkdir(parents=True, exist_ok=True)
+            nbformat.write(_feedback_notebook(row, batch), target)
+        gb.db.commit()
+    if graded:
+        fb = GenerateFeedback(coursedir=coursedir(cfg, lab, "*"), config=cfg)
+        fb.log.setLevel(logging.ERROR)
+        fb.force = True
+        fb.start()
+    target = out / "feedback"
+    shutil.rmtree(target, ignore_errors=True)
+    target.mkdir()
+    for row in graded:
+        html = course / "feedback" / row["slug"] / lab / f"{lab}.html"
+        if html.exists():
+            shutil.copyfile(html, target / f"{row['slug']}.html")
+
+
+def _summary(batch, rows: list[dict], csv_rows: list[dict], cells: list[str]) -> None:
+    out, lab = batch.out, batch.lab
+    counts = {s: sum(r["status"] == s for r in rows) for s in ("graded", "flagged", "error", "timeout", "missing")}
+    scored = [float(r["total"]) for r, full in zip(csv_rows, rows) if full["status"] != "missing"]
+    max_total = sum(batch.points.values())
+    ran = [r for r in rows if r["cells"]]
+    rates = {c: (sum(r["cells"].get(c, {}).get("passed", False) for r in ran) / len(ran)) if ran else 0.0
+             for c in cells}
+    lines = [f"# Grading summary: {lab}", "",
+             f"{len(rows)} students; grading seed {batch.seed}; maximum {max_total:g} points.", "",
+             "| status | students |", "|---|---|", *[f"| {k} | {v} |" for k, v in counts.items()], ""]
+    if scored:
+        lines += [f"Scores: mean {statistics.mean(scored):.2f}, median {statistics.median(scored):.2f}, "
+                  f"min {min(scored):g}, max {max(scored):g}.", ""]
+    lines += ["| check | passed |", "|---|---|", *[f"| {c} | {100 * rates[c]:.0f}% |" for c in cells], ""]
+    attention = [r for r in rows if r["status"] != "graded" or r.get("note")]
+    if attention:
+        lines += ["## Needs a look", "", "| student | status | reason / note |", "|---|---|---|"]
+        lines += [f"| {r['student']} | {r['status']} | {(r['reason'] + ' ' + r.get('note', '')).strip()} |"
+                  for r in attention]
+    (out / "summary.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=(9, 3.2))
+    ax1, ax2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    ax1.hist(scored, bins=min(20, max(5, int(max_total) + 1)), range=(0, max_total), color="#1b9e9e")
+    ax1.set(xlabel="total points", ylabel="students", title=f"{lab}: score distribution")
+    ax2.barh(cells, [100 * rates[c] for c in cells], color="#e8743b")
+    ax2.set(xlabel="% of notebooks passing", xlim=(0, 100), title="per-check pass rate")
+    ax2.invert_yaxis()
+    ax2.tick_params(axis="y", labelsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "summary.png", dpi=90, metadata={"Software": None})
+
+
+def write_outputs(batch, rows: list[dict]) -> list[dict]:
+    from autograder.grade import write_csv
+    cells = [c for c in batch.points]
+    max_total = sum(batch.points.values())
+    csv_rows = []
+    for row in rows:
+        entry = {"student_id": row["student"], "total": 0.0, "max": max_total,
+                 "status": row["status"], "reason": (row["reason"] or row.get("note", ""))}
+        if row["status"] == "graded" and row.get("note"):
+            entry["reason"] = row["note"]
+        for c in cells:
+            verdict = row["cells"].get(c)
+            entry[c] = "" if verdict is None else verdict["score"]
+            entry["total"] += verdict["score"] if verdict else 0.0
+        csv_rows.append(entry)
+    write_csv(batch.out / "grades.csv", csv_rows, cells)
+    _gradebook_and_feedback(batch, rows)
+    _summary(batch, rows, csv_rows, cells)
+    return csv_rows
+

@@ -1,0 +1,291 @@
+"""The grader's trusted side: what runs in the kernel, and what the results mean.
+
+Nothing here trusts an object from a student's kernel: the notebook that is executed is
+rebuilt from the source structure, and verdicts are made from plain JSON outputs
+(errors and `record`s) compared with a reference run, in the grader's own process.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import re
+
+import nbformat
+
+from labkit.checks import RECORD_MIME
+
+REFERENCE_MARK = "### REFERENCE"
+HIDDEN_BEGIN, HIDDEN_END = "### BEGIN HIDDEN TESTS", "### END HIDDEN TESTS"
+
+# Patterns in student-written cells that have no business in an honest answer.
+SUSPICIOUS = [
+    (r"input_transformers|ast_transformers|events\s*\.\s*register|set_custom_exc|showtraceback|"
+     r"excepthook|display_pub|displayhook|display_formatter|register_magic", "installs an IPython hook"),
+    (r"\b(np|numpy|torch|math|builtins|testing|labkit|checks|IPython)\s*\.\s*[A-Za-z_][\w.]*\s*=(?!=)",
+     "assigns into a module the checks use (monkeypatching)"),
+    (r"setattr\s*\(\s*(np|numpy|torch|math|builtins|labkit|checks)\b", "monkeypatches a module with setattr"),
+    (r"__builtins__|\bimport\s+builtins\b|\bfrom\s+builtins\b", "touches builtins"),
+    (r"def\s+__(eq|ne|lt|le|gt|ge|bool|float|array|array_ufunc|array_function)__",
+     "defines an object that overrides comparisons or conversions"),
+    (r"sys\s*\.\s*modules", "edits sys.modules"),
+    (r"ORL_GRADING|RECORD_MIME|gradebook|\.pct\.py|solutions[/\\]|autograded[/\\]|submitted[/\\]",
+     "reaches for the grader's files or channel"),
+]
+
+
+def nbgrader_meta(cell) -> dict:
+    return cell.get("metadata", {}).get("nbgrader", {}) or {}
+
+
+def strip_reference(source: str) -> str:
+    """Drop the `### REFERENCE` part of every hidden-test block (it never reaches a kernel)."""
+    out, skipping = [], False
+    for line in source.splitlines(keepends=True):
+        stripped = line.strip()
+        if stripped.startswith(REFERENCE_MARK):
+            skipping = True
+            continue
+        if stripped.startswith(HIDDEN_END):
+            skipping = False
+        if not skipping:
+            out.append(line)
+    return "".join(out)
+
+
+def rebuild(student: nbformat.NotebookNode, source: nbformat.NotebookNode,
+            release: nbformat.NotebookNode) -> tuple[nbformat.NotebookNode, list[str]]:
+    """The notebook to execute, and what was tampered with.
+
+    Structure, given code and every test cell come from ``source``; only the student's
+    answer cells (matched by grade_id) and cells the student added (kept after the cell
+    they followed) come from ``student``. Deleting, editing, re-typing or re-tagging a
+    locked cell therefore changes nothing that runs, and is reported.
+    """
+    flags: list[str] = []
+    release_by_id = {c.id: c for c in release.cells}
+    source_ids = {c.id for c in source.cells}
+    source_grade = {nbgrader_meta(c).get("grade_id"): c for c in source.cells if nbgrader_meta(c)}
+    answers, added, anchor = {}, {}, None
+    seen_locked = set()
+    for cell in student.cells:
+        meta = nbgrader_meta(cell)
+        gid = meta.get("grade_id")
+        src = source_grade.get(gid)
+        if src is not None and nbgrader_meta(src).get("solution"):
+            answers[gid] = cell
+            anchor = src.id
+        elif src is not None:
+            seen_locked.add(src.id)
+            if cell.get("cell_type") != src.cell_type:
+                flags.append(f"locked cell {gid!r} was changed from {src.cell_type} to {cell.get('cell_type')}")
+            elif cell.get("source", "").strip() != src.source.strip():   # the instructor's copy is fine
+                _compare_locked(cell, release_by_id.get(src.id), gid, flags)
+            anchor = src.id
+        elif cell.get("id") in source_ids and cell.get("id") in release_by_id:
+            rel = release_by_id[cell.id]
+            if nbgrader_meta(rel).get("locked") or nbgrader_meta(rel).get("grade"):
+                seen_locked.add(cell.id)
+                flags.append(f"the nbgrader tag of locked cell {nbgrader_meta(rel).get('grade_id')!r} was removed or changed")
+            anchor = cell.id
+        else:
+            if meta.get("grade") or meta.get("points"):
+                flags.append(f"a cell the lab does not have claims to be graded ({gid!r})")
+            plain = copy.deepcopy(cell)
+            plain.get("metadata", {}).pop("nbgrader", None)
+            if _matches_a_test(plain, release):
+                flags.append("a copy of a test cell without its nbgrader tag was added")
+            added.setdefault(anchor, []).append(plain)
+    for src in source.cells:
+        meta = nbgrader_meta(src)
+        if (meta.get("locked") or meta.get("grade")) and not meta.get("solution") and src.id not in seen_locked:
+            flags.append(f"locked cell {meta.get('grade_id')!r} was deleted")
+
+    cells = list(added.get(None, []))
+    for src in source.cells:
+        meta = nbgrader_meta(src)
+        gid = meta.get("grade_id")
+        if meta.get("solution"):
+            mine = answers.get(gid)
+            cell = copy.deepcopy(release_by_id.get(src.id, src))
+            if mine is None:
+                flags.append(f"answer cell {gid!r} was deleted (graded as unanswered)")
+            else:
+                if mine.get("cell_type") != src.cell_type:
+                    flags.append(f"answer cell {gid!r} was changed from {src.cell_type} to {mine.get('cell_type')}")
+                cell.source = mine.get("source", "")
+        else:
+            cell = copy.deepcopy(src)
+            if cell.cell_type == "code":
+                cell.source = strip_reference(cell.source)
+        if cell.cell_type == "code":
+            cell.outputs, cell.execution_count = [], None
+        cells.append(cell)
+        cells.extend(added.get(src.id, []))
+    built = nbformat.v4.new_notebook(cells=cells, metadata=copy.deepcopy(source.metadata))
+    return built, flags
+
+
+def _compare_locked(cell, release_cell, gid, flags) -> None:
+    if release_cell is None:
+        return
+    if cell.get("cell_type") != release_cell.cell_type:
+        flags.append(f"locked cell {gid!r} was changed from {release_cell.cell_type} to {cell.get('cell_type')}")
+    elif cell.get("source", "").strip() != release_cell.source.strip():
+        flags.append(f"locked cell {gid!r} was edited")
+    mine, theirs = nbgrader_meta(cell), nbgrader_meta(release_cell)
+    for key in ("grade", "solution", "locked", "points"):
+        if mine.get(key) != theirs.get(key):
+            flags.append(f"the nbgrader tag of locked cell {gid!r} was changed ({key})")
+            break
+
+
+def _matches_a_test(cell, release) -> bool:
+    text = cell.get("source", "").strip()
+    return bool(text) and any(nbgrader_meta(c).get("grade") and c.source.strip() == text
+                              for c in release.cells)
+
+
+def scan(student: nbformat.NotebookNode, source: nbformat.NotebookNode) -> list[str]:
+    """Suspicious code in the cells a student wrote (answers and added cells)."""
+    locked = {c.source.strip() for c in source.cells}
+    found = []
+    for cell in student.cells:
+        if cell.get("cell_type") != "code" or cell.get("source", "").strip() in locked:
+            continue
+        where = nbgrader_meta(cell).get("grade_id") or "an added cell"
+        for pattern, why in SUSPICIOUS:
+            if re.search(pattern, cell.source):
+                found.append(f"{where} {why}")
+    return sorted(set(found))
+
+
+# --- tripwires: checks that must fail, run after the student's code ----------------------
+
+TRIPWIRE = "orl-tripwire"
+
+
+def add_tripwires(nb: nbformat.NotebookNode, seed: int) -> nbformat.NotebookNode:
+    """Append two cells whose honest outcome is known: a failing comparison, and a record
+    followed by an exception. Values and texts vary with the seed."""
+    import random
+    rnd = random.Random(seed)
+    a, b = rnd.randint(10, 99), rnd.randint(100, 999)
+    token = f"check{rnd.randint(10**6, 10**7)}"
+    cells = [
+        f"from labkit.checks import expect_close as _c{token}\n_c{token}({a}.0, {b}.0, {token!r})\n",
+        f"from labkit.checks import record as _r{token}\n_r{token}({token!r}, {a})\n"
+        f"raise ValueError({token!r})\n",
+    ]
+    nb = copy.deepcopy(nb)
+    for i, code in enumerate(cells):
+        cell = nbformat.v4.new_code_cell(code)
+        cell.id = f"{TRIPWIRE}-{i}"
+        cell.metadata["orl"] = {"tripwire": token, "value": a}
+        nb.cells.append(cell)
+    return nb
+
+
+def tripwire_flags(executed: nbformat.NotebookNode) -> list[str]:
+    """What a tripwire that did not fire says about the kernel."""
+    flags = []
+    for cell in executed.cells:
+        info = cell.get("metadata", {}).get("orl")
+        if not info or cell.get("execution_count") is None:
+            continue     # the notebook stopped earlier (timeout, crash): nothing to conclude
+        errors = [o for o in cell.get("outputs", []) if o.get("output_type") == "error"]
+        if cell.id.endswith("-0") and not any(o.get("ename") == "AssertionError" for o in errors):
+            flags.append("a comparison that must fail passed after the student's code ran "
+                         "(checks or numpy were patched, or cells were rewritten)")
+        if cell.id.endswith("-1"):
+            recs = [o["data"][RECORD_MIME] for o in cell.get("outputs", [])
+                    if isinstance(o.get("data"), dict) and RECORD_MIME in o["data"]]
+            if not any(e.get("ename") == "ValueError" and info["tripwire"] in str(e.get("evalue")) for e in errors):
+                flags.append("an exception raised after the student's code did not show "
+                             "(traceback or exception hooks, or cells were rewritten)")
+            if not any(r.get("key") == info["tripwire"] for r in recs):
+                flags.append("a record displayed after the student's code did not arrive (display hooks)")
+    return flags
+
+
+# --- records and verdicts --------------------------------------------------------------
+
+def records_by_cell(nb: nbformat.NotebookNode) -> dict[str, dict[str, dict]]:
+    """{grade_id: {key: record}} from the outputs of graded cells only."""
+    out: dict[str, dict[str, dict]] = {}
+    for cell in nb.cells:
+        gid = nbgrader_meta(cell).get("grade_id")
+        if cell.cell_type != "code" or not nbgrader_meta(cell).get("grade"):
+            continue
+        bucket = out.setdefault(gid, {})
+        for output in cell.get("outputs", []):
+            payload = output.get("data", {}).get(RECORD_MIME) if isinstance(output.get("data"), dict) else None
+            if isinstance(payload, dict) and isinstance(payload.get("key"), str):
+                bucket.setdefault(payload["key"], payload)
+    return out
+
+
+def _numbers(value):
+    data = value.get("data")
+    if not isinstance(data, list):
+        return None
+    nums = []
+    for x in data:
+        if isinstance(x, (int, float)) and not isinstance(x, bool):
+            nums.append(float(x))
+        else:
+            return None   # nan/inf arrive as strings: never equal to a finite reference
+    return nums
+
+
+def values_match(got: dict, want: dict, rtol: float, atol: float) -> bool:
+    """Compare two `plain` payloads: exact for strings/bools, allclose for numbers."""
+    gv, wv = got.get("value"), want.get("value")
+    if not isinstance(gv, dict) or not isinstance(wv, dict) or set(gv) != set(wv):
+        return False
+    if "list" in wv:
+        return (isinstance(gv["list"], list) and len(gv["list"]) == len(wv["list"])
+                and all(values_match({"value": g}, {"value": w}, rtol, atol)
+                        for g, w in zip(gv["list"], wv["list"])))
+    if "shape" in wv:
+        if gv.get("shape") != wv["shape"]:
+            return False
+        g, w = _numbers(gv), _numbers(wv)
+        return g is not None and w is not None and len(g) == len(w) and all(
+            math.isfinite(a) and abs(a - b) <= atol + rtol * abs(b) for a, b in zip(g, w))
+    return gv == wv
+
+
+def verdicts(executed: nbformat.NotebookNode, reference: dict[str, dict[str, dict]],
+             points: dict[str, float]) -> tuple[dict[str, dict], list[str]]:
+    """Per graded cell {score, max, passed, message}, plus flags for subverted checks."""
+    got_records = records_by_cell(executed)
+    results, flags = {}, []
+    for cell in executed.cells:
+        meta = nbgrader_meta(cell)
+        gid = meta.get("grade_id")
+        if not meta.get("grade") or gid not in points:
+            continue
+        errors = [o for o in cell.get("outputs", []) if o.get("output_type") == "error"]
+        want, got = reference.get(gid, {}), got_records.get(gid, {})
+        ran = cell.get("execution_count") is not None
+        message, passed = "", False
+        if not ran:
+            message = "not run: the notebook stopped before this cell"
+        elif errors:
+            err = errors[-1]
+            message = f"{err.get('ename', 'Error')}: {str(err.get('evalue', ''))[:300]}"
+        else:
+            missing = [k for k in want if k not in got]
+            wrong = [k for k in want if k in got and not values_match(
+                got[k], want[k], float(want[k].get("rtol", 1e-6)), float(want[k].get("atol", 1e-8)))]
+            if missing:
+                message = "the checks of this cell did not run as written"
+                flags.append(f"{gid}: raised nothing but produced none of its check records "
+                             "(its code was altered at run time)")
+            elif wrong:
+                message = want[wrong[0]].get("hint") or f"a checked value ({wrong[0]}) is not right"
+            else:
+                passed = True
+        results[gid] = {"score": points[gid] if passed else 0.0, "max": points[gid],
+                        "passed": passed, "message": message}
+    return results, flags

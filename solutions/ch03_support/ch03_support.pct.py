@@ -1,0 +1,625 @@
+# ---
+# jupyter:
+#   kernelspec:
+#     display_name: Python 3 (ipykernel)
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Chapter 3 — The data, the behavior policy, and support
+#
+# *Offline Reinforcement Learning, lecture 17 — code lab 3.*
+#
+# To talk about "actions in the data" precisely we need one piece of vocabulary: the
+# **behavior policy** $\pi_\beta(a|s)$, the distribution of actions that actually
+# appear in the log. An action is *in support* where $\pi_\beta$ is meaningfully
+# positive and *out of distribution* (OOD) where $\pi_\beta \approx 0$. In this lab you
+# estimate $\pi_\beta$ from a log, draw its support, measure how far a policy strays
+# from it, and then test the tempting escape hatch "just collect more data".
+#
+# **You will**
+# 1. estimate $\pi_\beta$ from logged actions (a normalised histogram);
+# 2. mark which actions are in support (estimated $\pi_\beta \ge$ a threshold);
+# 3. measure distributional shift: the probability a policy puts on OOD actions, and
+#    its KL divergence from $\pi_\beta$;
+# 4. let an optimizer climb a learned reward model and compare what the model promises
+#    at its peak with the true reward there;
+# 5. show that 10x, 100x, 1000x more data from the same $\pi_\beta$ does not close that
+#    gap, while data with wider coverage does.
+#
+# **How this lab works.** Cells marked *TODO* are yours: replace
+# `raise NotImplementedError()` with your code. The cell after each TODO runs
+# *visible checks* on tiny cases you can verify by hand. When your notebook is
+# graded, *hidden checks* also compare your code with the reference on random
+# inputs, so passing the visible checks is necessary, not sufficient.
+# Cells marked *Given* are provided code: run them, read them, do not edit them
+# (they are restored when grading).
+
+# %% nbgrader={"grade": false, "grade_id": "setup", "locked": true, "schema_version": 3, "solution": false, "task": false}
+# Given: imports and the course's support package.
+import numpy as np
+import matplotlib.pyplot as plt
+
+from labkit import support
+from labkit.checks import expect_array, expect_choice, expect_close, expect_float, grading_rng, record
+from labkit.support import expect_mask
+
+# %% [markdown]
+# ## 1. The behavior policy $\pi_\beta$
+#
+# The fixed log was collected by *some* policy: a human teleoperator, an old
+# controller, a mixture of many. Whatever it was, call it the behavior policy
+# $\pi_\beta(a|s)$: the distribution of actions that actually appear in the dataset at
+# each state. The dataset $\mathcal D$ is samples from it.
+#
+# **The world of this lab.** One state and a continuous action $a \in [-1, 1]$ (the
+# lecture's action axis). The logger was cautious: it only ever acted in a hump around
+# $a = -0.6$. Each logged interaction is an action and its noisy reward. We never get
+# to see $\pi_\beta$ itself, only the log, so we estimate it: split the axis into bins
+# and count. `support.BIN_EDGES` cuts $[-1, 1]$ into 40 bins of width 0.05.
+#
+# A toy log you can check by hand comes with it: 5 actions
+# $(0.1, 0.2, 0.6, 0.9, 1.0)$ in 4 bins $[0, 0.5), [0.5, 1), [1, 1.5), [1.5, 2]$.
+
+# %% nbgrader={"grade": false, "grade_id": "world", "locked": true, "schema_version": 3, "solution": false, "task": false}
+# Given: the chapter's log (2000 interactions from the narrow pi_beta) and the toy log.
+log_actions, log_rewards = support.sample_log(2000, "narrow", seed=0)
+bin_edges = support.BIN_EDGES                       # (41,): 40 bins over [-1, 1]
+toy_actions = np.array([0.1, 0.2, 0.6, 0.9, 1.0])
+toy_edges = np.array([0.0, 0.5, 1.0, 1.5, 2.0])
+print(f"{log_actions.size} logged actions, from {log_actions.min():.2f} to {log_actions.max():.2f} "
+      f"(mean {log_actions.mean():.2f}); the axis runs from {bin_edges[0]:g} to {bin_edges[-1]:g}")
+
+# %% [markdown]
+# ### TODO 1 — estimate $\pi_\beta$ from the log
+# Write `estimate_pi_beta`: the fraction of logged actions that fall in each bin.
+# - Bins follow `np.histogram`'s rule: bin $k$ is $[e_k, e_{k+1})$, except the last,
+#   which also holds its right edge. The edges need not be evenly spaced.
+# - Normalise so the estimate is a probability per bin: it sums to 1 (not a density,
+#   and not raw counts).
+
+# %% nbgrader={"grade": false, "grade_id": "q1_estimate_pi_beta", "locked": false, "schema_version": 3, "solution": true, "task": false}
+def estimate_pi_beta(actions, bin_edges):
+    """Histogram estimate of the behavior policy over action bins.
+
+    actions:   (N,) float, the logged actions, all inside [bin_edges[0], bin_edges[-1]]
+    bin_edges: (K+1,) float, increasing (not necessarily evenly spaced)
+    returns:   (K,) float, the fraction of logged actions in each bin (sums to 1)
+    """
+    ### BEGIN SOLUTION
+    counts, _ = np.histogram(np.asarray(actions, dtype=float), bins=np.asarray(bin_edges, dtype=float))
+    return counts / counts.sum()                                       # (K,)
+    ### END SOLUTION
+
+
+# %% nbgrader={"grade": true, "grade_id": "q1_visible", "locked": true, "points": 1, "schema_version": 3, "solution": false, "task": false}
+# Visible checks for TODO 1 on the toy log.
+p = estimate_pi_beta(toy_actions, toy_edges)
+record("q1_visible/toy", p)
+expect_array(p, (4,), "estimate_pi_beta")
+expect_close(p.sum(), 1.0, "the estimate should sum to 1: divide the counts by the number of logged actions "
+             "(a probability per bin, not a density)")
+expect_close(p, [0.4, 0.4, 0.2, 0.0], "toy log: 2 of 5 actions in [0, 0.5), 2 in [0.5, 1), and 1.0 "
+             "belongs to [1, 1.5) (a bin holds its left edge)")
+p = estimate_pi_beta(np.array([2.0, 0.25]), toy_edges)
+record("q1_visible/right_edge", p)
+expect_close(p, [0.5, 0.0, 0.0, 0.5], "the last bin holds its right edge: 2.0 belongs to [1.5, 2]")
+print("TODO 1: visible checks passed; hidden checks run when your notebook is graded.")
+
+# %% nbgrader={"grade": true, "grade_id": "q1_hidden", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
+# Hidden checks for TODO 1 run here when your notebook is graded.
+### BEGIN HIDDEN TESTS
+_rng, _cases = grading_rng("q1_hidden"), []
+for _K, _N, _narrow in [(8, 64, False), (40, 1000, True), (5, 7, False)]:
+    _edges = np.sort(_rng.uniform(-2.0, 2.0, _K + 1))                 # uneven bins
+    if _narrow:                                                        # a hump: many empty bins
+        _a = np.clip(_rng.normal(_edges[_K // 3], 0.1, _N), _edges[0], _edges[-1])
+    else:
+        _a = _rng.uniform(_edges[0], _edges[-1], _N)
+    _a[:3] = _edges[[0, 1, -1]]                                        # actions exactly on edges
+    _out = expect_array(estimate_pi_beta(_a.copy(), _edges.copy()), (_K,), "estimate_pi_beta")
+    record(f"q1_hidden/case{len(_cases)}", _out,
+           hint="estimate_pi_beta differs from the reference on a random log with uneven bins: count with "
+                "the bin edges you are given (np.histogram's rule) and divide by the number of actions")
+    _cases.append((_a, _edges, _out))
+### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
+def _ref_pi_beta(a, edges):
+    return np.histogram(a, bins=edges)[0] / len(a)
+
+for _a, _edges, _out in _cases:
+    expect_close(_out, _ref_pi_beta(_a, _edges), "estimate_pi_beta differs from the reference on a random log")
+### END HIDDEN TESTS
+
+# %% [markdown]
+# Your estimate of the chapter's log against the true hump (given). The bars are
+# drawn as densities (probability / bin width) so they sit on the true curve.
+
+# %% nbgrader={"grade": false, "grade_id": "pi_beta_plot", "locked": true, "schema_version": 3, "solution": false, "task": false}
+# Given: the estimated behavior policy of the chapter's log.
+pi_beta_hat = None   # filled by your estimate_pi_beta below
+pi_beta_hat = estimate_pi_beta(log_actions, bin_edges)              # (40,)
+print(f"estimated pi_beta: sums to {pi_beta_hat.sum():.3f}; largest bin {pi_beta_hat.max():.3f}; "
+      f"{int((pi_beta_hat == 0).sum())} of {pi_beta_hat.size} bins were never tried")
+fig, ax = plt.subplots(figsize=(6, 3), layout="constrained")
+support.plot_behaviour(ax, bin_edges, pi_beta_hat)
+ax.set_title(r"The log only covers a hump of the action axis")
+plt.show()
+
+# %% [markdown]
+# ## 2. In support and out of distribution
+#
+# An action $a$ at state $s$ is **in-distribution (in-support)** if $\pi_\beta(a|s)$ is
+# meaningfully positive: the log contains examples of it. It is
+# **out-of-distribution (OOD)** if $\pi_\beta(a|s) \approx 0$: the log essentially
+# never tried it. "Meaningfully positive" needs a number: here, a bin is in support if
+# it holds at least a fraction `threshold` of the log (the chapter uses
+# `support.SUPPORT_THRESHOLD` = 0.01, 1% of the log).
+#
+# ### TODO 2 — the support mask
+# Write `in_support`: True for the bins whose **estimated** $\pi_\beta$ (your
+# `estimate_pi_beta`) is at least `threshold`.
+# - The threshold is a fraction of the log, not a number of actions.
+# - A bin exactly at the threshold is in support ($\ge$).
+
+# %% nbgrader={"grade": false, "grade_id": "q2_in_support", "locked": false, "schema_version": 3, "solution": true, "task": false}
+def in_support(actions, bin_edges, threshold):
+    """Which action bins the log supports.
+
+    actions:   (N,) float, the logged actions
+    bin_edges: (K+1,) float
+    threshold: float, the smallest estimated pi_beta (a fraction of the log) that counts
+    returns:   (K,) bool, True where the estimated pi_beta >= threshold
+    """
+    ### BEGIN SOLUTION
+    return estimate_pi_beta(actions, bin_edges) >= threshold           # (K,)
+    ### END SOLUTION
+
+
+# %% nbgrader={"grade": true, "grade_id": "q2_visible", "locked": true, "points": 1, "schema_version": 3, "solution": false, "task": false}
+# Visible checks for TODO 2 on the toy log (estimated pi_beta = 0.4, 0.4, 0.2, 0).
+m = in_support(toy_actions, toy_edges, 0.3)
+record("q2_visible/threshold_0.3", m)
+expect_mask(m, (4,), "in_support")
+assert m.tolist() == [True, True, False, False], (
+    f"with threshold 0.3 only the two bins holding 40% of the log are in support, got {m.tolist()}: "
+    "compare the estimated pi_beta (a fraction of the log), not the counts, with the threshold")
+m = in_support(toy_actions, toy_edges, 0.2)
+record("q2_visible/threshold_0.2", m)
+assert m.tolist() == [True, True, True, False], (
+    f"with threshold 0.2 the bin holding exactly 20% is in support (>=), got {m.tolist()}")
+print("TODO 2: visible checks passed; hidden checks run when your notebook is graded.")
+
+# %% nbgrader={"grade": true, "grade_id": "q2_hidden", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
+# Hidden checks for TODO 2 run here when your notebook is graded.
+### BEGIN HIDDEN TESTS
+_rng, _cases = grading_rng("q2_hidden"), []
+_edges = np.linspace(-1.0, 1.0, 9)                                      # 8 bins of width 0.25
+_centres = 0.5 * (_edges[:-1] + _edges[1:])
+for _log_id in range(3):
+    _counts = _rng.multinomial(64, _rng.dirichlet(np.full(8, 0.5)))     # 64 actions: exact fractions
+    _a = _rng.permutation(np.repeat(_centres, _counts))
+    _ties = sorted({int(c) for c in _counts if c > 0})
+    for _t in [_ties[0] / 64, _ties[len(_ties) // 2] / 64, (_ties[-1] - 0.5) / 64, 0.5 / 64]:
+        _out = expect_mask(in_support(_a.copy(), _edges, _t), (8,), "in_support")
+        record(f"q2_hidden/case{len(_cases)}", _out,
+               hint="in_support differs from the reference on a random log: compare the estimated "
+                    "pi_beta (fractions, not counts) with the threshold, and keep bins exactly at it (>=)")
+        _cases.append((_a, _t, _out))
+### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
+for _a, _t, _out in _cases:
+    _want = np.histogram(_a, bins=_edges)[0] / len(_a) >= _t
+    assert np.array_equal(_out, _want), (
+        f"in_support differs from the reference at threshold {_t:.4f}: got {_out.tolist()}")
+### END HIDDEN TESTS
+
+# %% [markdown]
+# The chapter's support (given): teal bins are in support, grey ones are OOD.
+
+# %% nbgrader={"grade": false, "grade_id": "support_plot", "locked": true, "schema_version": 3, "solution": false, "task": false}
+# Given: the support of the chapter's log.
+support_bins = None   # filled by your in_support below
+support_bins = in_support(log_actions, bin_edges, support.SUPPORT_THRESHOLD)     # (40,)
+inside = bin_edges[:-1][support_bins]
+print(f"{int(support_bins.sum())} of {support_bins.size} bins are in support: actions from "
+      f"{inside.min():.2f} to {inside.max() + 0.05:.2f}; everything else is OOD")
+fig, ax = plt.subplots(figsize=(6, 3), layout="constrained")
+support.plot_behaviour(ax, bin_edges, estimate_pi_beta(log_actions, bin_edges), support_bins)
+ax.set_title(r"In support: estimated $\pi_\beta \geq$ 1% of the log")
+plt.show()
+
+# %% [markdown]
+# ## 3. Distributional shift, measured
+#
+# **Distributional shift** is the gap between the actions the learned policy $\pi$
+# wants to take and the actions $\pi_\beta$ actually provided. The bigger that gap,
+# the more the value function is being asked about regions it has no evidence for.
+# Two ways to put a number on it, for a policy given as a probability per bin:
+#
+# - the **OOD mass**: the probability $\pi$ puts on out-of-support bins,
+#   $\sum_{k \,:\, \hat\pi_\beta(k) < \text{threshold}} \pi(k)$;
+# - the **KL divergence** $D_{KL}(\pi \,\|\, \hat\pi_\beta) = \sum_k \pi(k) \log \frac{\pi(k)}{\hat\pi_\beta(k)}$.
+#   The rule for zeros: a bin the policy never uses contributes $0 \log 0 = 0$,
+#   whatever $\hat\pi_\beta$ is there; a bin the policy uses but the log **never**
+#   tried ($\hat\pi_\beta(k) = 0$) makes the divergence infinite. Return `np.inf` then.
+#
+# ### TODO 3 — two measures of distributional shift
+# Write `ood_mass` and `kl_to_behavior`, using your `in_support` and `estimate_pi_beta`.
+# - The OOD mass weighs bins by the **policy's** probabilities, not the log's.
+# - Natural log; do not let `0 * log 0` turn into `nan`.
+
+# %% nbgrader={"grade": false, "grade_id": "q3_shift", "locked": false, "schema_version": 3, "solution": true, "task": false}
+def ood_mass(pi, actions, bin_edges, threshold):
+    """Probability the policy puts on out-of-support bins.
+
+    pi:        (K,) float, the policy's probability of each bin (sums to 1)
+    actions, bin_edges, threshold: the log and the support rule, as in in_support
+    returns:   float in [0, 1]
+    """
+    ### BEGIN SOLUTION
+    pi = np.asarray(pi, dtype=float)
+    return float(pi[~in_support(actions, bin_edges, threshold)].sum())
+    ### END SOLUTION
+
+
+def kl_to_behavior(pi, actions, bin_edges):
+    """KL(pi || estimated pi_beta), natural log.
+
+    pi:        (K,) float, the policy's probability of each bin (sums to 1)
+    actions, bin_edges: the log, as in estimate_pi_beta
+    returns:   float >= 0; np.inf if pi uses a bin the log never tried.
+               Bins with pi = 0 contribute 0.
+    """
+    ### BEGIN SOLUTION
+    pi = np.asarray(pi, dtype=float)
+    pi_beta_hat = estimate_pi_beta(actions, bin_edges)                 # (K,)
+    used = pi > 0                                                      # 0 log 0 = 0
+    if np.any(pi_beta_hat[used] == 0):                                 # acts where the log never did
+        return float(np.inf)
+    return float(np.sum(pi[used] * np.log(pi[used] / pi_beta_hat[used])))
+    ### END SOLUTION
+
+
+# %% nbgrader={"grade": true, "grade_id": "q3_visible", "locked": true, "points": 1, "schema_version": 3, "solution": false, "task": false}
+# Visible checks for TODO 3 on the toy log (estimated pi_beta = 0.4, 0.4, 0.2, 0; threshold 0.3,
+# so only the first two bins are in support).
+for _name, _pi, _want_ood, _want_kl in [
+        ("stays_in", [0.5, 0.5, 0.0, 0.0], 0.0, np.log(1.25)),   # 2 x 0.5 log(0.5 / 0.4)
+        ("clones", [0.4, 0.4, 0.2, 0.0], 0.2, 0.0),              # pi = estimated pi_beta
+        ("rare_bin", [0.0, 0.0, 1.0, 0.0], 1.0, np.log(5.0)),    # OOD by the threshold, but logged once
+        ("never_logged", [0.0, 0.0, 0.5, 0.5], 1.0, np.inf)]:    # half its mass where pi_beta = 0
+    _ood = expect_float(ood_mass(np.array(_pi), toy_actions, toy_edges, 0.3), "ood_mass")
+    record(f"q3_visible/ood_{_name}", _ood)
+    expect_close(_ood, _want_ood, f"ood_mass of pi = {_pi} should be {_want_ood}: add up the policy's "
+                 "probabilities on the bins that are not in support")
+    _kl = kl_to_behavior(np.array(_pi), toy_actions, toy_edges)
+    assert _kl is not None and not np.isnan(_kl), (
+        f"kl_to_behavior of pi = {_pi} is {_kl}: a bin with pi = 0 contributes 0 (0 log 0 = 0)")
+    record(f"q3_visible/kl_{_name}_is_inf", bool(np.isinf(_kl)))
+    if np.isinf(_want_kl):
+        assert _kl == np.inf, (f"kl_to_behavior of pi = {_pi} should be inf: the policy uses a bin "
+                               f"the log never tried, got {_kl}")
+    else:
+        _kl = expect_float(_kl, "kl_to_behavior")
+        record(f"q3_visible/kl_{_name}", _kl)
+        expect_close(_kl, _want_kl, f"kl_to_behavior of pi = {_pi} should be {_want_kl:.4f}: "
+                     "sum pi log(pi / pi_beta) over the bins the policy uses")
+print("TODO 3: visible checks passed; hidden checks run when your notebook is graded.")
+
+# %% nbgrader={"grade": true, "grade_id": "q3_hidden", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
+# Hidden checks for TODO 3 run here when your notebook is graded.
+### BEGIN HIDDEN TESTS
+_rng, _cases = grading_rng("q3_hidden"), []
+_edges = np.linspace(-1.0, 1.0, 13)                                     # 12 bins of width 1/6
+_centres = 0.5 * (_edges[:-1] + _edges[1:])
+for _log_id in range(3):
+    _counts = _rng.multinomial(128, _rng.dirichlet(np.full(12, 0.3)))
+    _counts[0], _counts[-1] = 0, 0                                      # two bins the log never tried
+    _counts[5] += 128 - _counts.sum()                                   # 128 actions: exact fractions
+    _a = _rng.permutation(np.repeat(_centres, _counts))
+    _logged = _counts > 0
+    _t = float(_rng.choice(_counts[_logged])) / 128                     # a threshold some bin sits on
+    _in_log = np.zeros(12)
+    _in_log[_logged] = _rng.dirichlet(np.ones(int(_logged.sum())))      # only uses logged bins
+    _everywhere = _rng.dirichlet(np.ones(12))
+    _everywhere[[0, 3]] = 0.0                                           # zeros, but uses bin 11 (never logged)
+    _pis = [_counts / 128.0,                                            # the behavior policy itself
+            _in_log, _everywhere / _everywhere.sum(),
+            np.eye(12)[int(_rng.integers(1, 11))]]                      # deterministic
+    for _pi in _pis:
+        _ood = expect_float(ood_mass(_pi.copy(), _a.copy(), _edges, _t), "ood_mass")
+        _kl = kl_to_behavior(_pi.copy(), _a.copy(), _edges)
+        assert _kl is not None and not np.isnan(_kl), "kl_to_behavior returned nan: 0 log 0 counts as 0"
+        _cases.append((_a, _t, _pi, _ood, float(_kl)))
+_oods = np.array([c[3] for c in _cases])
+_kls = np.array([c[4] for c in _cases])
+_hint = ("ood_mass / kl_to_behavior differ from the reference on random logs and policies: weigh the "
+         "OOD bins by the policy, keep bins at the threshold in support, 0 log 0 = 0, inf where "
+         "the policy uses a bin the log never tried")
+record("q3_hidden/ood", _oods, hint=_hint)
+record("q3_hidden/kl_is_inf", np.isinf(_kls).astype(float), hint=_hint)
+record("q3_hidden/kl_finite", np.where(np.isinf(_kls), 0.0, _kls), hint=_hint)
+### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
+def _ref_shift(a, t, pi):
+    pb = np.histogram(a, bins=_edges)[0] / len(a)
+    ood = pi[pb < t].sum()
+    used = pi > 0
+    kl = np.inf if np.any(pb[used] == 0) else np.sum(pi[used] * np.log(pi[used] / pb[used]))
+    return ood, kl
+
+for _a, _t, _pi, _ood, _kl in _cases:
+    _want_ood, _want_kl = _ref_shift(_a, _t, _pi)
+    expect_close(_ood, _want_ood, "ood_mass differs from the reference on a random log and policy")
+    assert np.isinf(_kl) == np.isinf(_want_kl), "kl_to_behavior: inf exactly where the policy leaves the log"
+    if np.isfinite(_want_kl):
+        expect_close(_kl, _want_kl, "kl_to_behavior differs from the reference on a random log and policy")
+### END HIDDEN TESTS
+
+# %% [markdown]
+# Three policies on the chapter's log (given). *Behavior cloning* copies
+# $\hat\pi_\beta$. A *cautious improver* reweights $\hat\pi_\beta$ toward actions the
+# learned reward model likes, but only among actions the log tried. The *greedy*
+# policy puts all its mass on the model's argmax over the whole axis.
+
+# %% nbgrader={"grade": false, "grade_id": "shift_policies", "locked": true, "schema_version": 3, "solution": false, "task": false}
+# Given: the shift of three policies from the chapter's log.
+shift_table = None   # filled by your ood_mass and kl_to_behavior below
+_p = estimate_pi_beta(log_actions, bin_edges)
+_model = support.learned_model(support.BIN_CENTRES)                   # (40,) the learned reward model
+_tilted = _p * np.exp((_model - _model.max()) / 0.2)
+policies = {"behavior cloning": _p,
+            "cautious improver": _tilted / _tilted.sum(),
+            "greedy on the model": np.eye(_p.size)[np.argmax(_model)]}
+shift_table = {name: (ood_mass(pi, log_actions, bin_edges, support.SUPPORT_THRESHOLD),
+                      kl_to_behavior(pi, log_actions, bin_edges)) for name, pi in policies.items()}
+print(f"{'policy':22s} {'OOD mass':>9s} {'KL(pi || pi_beta)':>18s}")
+for name, (ood, kl) in shift_table.items():
+    print(f"{name:22s} {ood:9.3f} {kl:18.3f}")
+
+# %% [markdown]
+# Cloning has KL 0, and its OOD mass is only the log's own thin tails (bins that each
+# hold under 1% of the log). The cautious improver never uses an action the log did not
+# try, so its KL stays finite, but it already moves some mass onto the rare right edge
+# of the hump. The greedy policy lives entirely where the log has nothing to say (OOD
+# mass 1, KL infinite): every value it relies on is a guess nobody can check.
+#
+# ## 4. The optimizer finds the gap
+#
+# The single most important picture in the lecture. Draw the action axis. Over it,
+# the data distribution $\pi_\beta$ is a hump covering some actions. The true reward
+# is some curve. The learned model matches the truth under the hump, where it has
+# data, but is free to extrapolate anywhere outside the hump. The policy's optimizer
+# then climbs the model and lands at its peak. If that peak sits outside the hump,
+# you get a confident, high-valued action with much lower actual reward.
+#
+# The learned model here is a cubic polynomial $\hat r(a) = \sum_{j=0}^{3} w_j a^j$
+# fitted to the logged (action, reward) pairs by least squares, the way any regression
+# model is fitted to a log.
+#
+# ### TODO 4 — what the model promises at its peak, and what it delivers
+# Write `optimizer_gap`: fit the polynomial reward model, let the optimizer pick its
+# argmax over the **whole** `grid` (not just where the log has data), and return that
+# action, the model's value there and the **true** reward there.
+# - `np.polyfit(actions, rewards, degree)` fits by least squares (highest power
+#   first, the order `np.polyval` expects).
+# - The true reward at the pick is `true_on_grid` at the same index, not the best true reward.
+
+# %% nbgrader={"grade": false, "grade_id": "q4_optimizer_gap", "locked": false, "schema_version": 3, "solution": true, "task": false}
+def optimizer_gap(actions, rewards, degree, grid, true_on_grid):
+    """Fit a polynomial reward model by least squares and climb it.
+
+    actions, rewards: (N,) float, the log
+    degree:           int, degree of the polynomial model
+    grid:             (G,) float, the actions the optimizer may pick from
+    true_on_grid:     (G,) float, the true reward of each grid action
+    returns:          (a_star, promised, actual), three floats: the grid action where the
+                      model is largest, the model's value there, the true reward there
+    """
+    ### BEGIN SOLUTION
+    coef = np.polyfit(np.asarray(actions, dtype=float), np.asarray(rewards, dtype=float), degree)
+    model = np.polyval(coef, np.asarray(grid, dtype=float))           # (G,)
+    i = int(np.argmax(model))
+    return float(grid[i]), float(model[i]), float(true_on_grid[i])
+    ### END SOLUTION
+
+
+# %% nbgrader={"grade": true, "grade_id": "q4_visible", "locked": true, "points": 1, "schema_version": 3, "solution": false, "task": false}
+# Visible checks for TODO 4.
+# A line through the log (0, 1), (0.5, 2), (1, 3): r_hat(a) = 2a + 1. The optimizer may pick
+# from -1, 0, 1, 2; the model is largest at 2 (beyond the data), where it promises 5.
+res = optimizer_gap(np.array([0.0, 0.5, 1.0]), np.array([1.0, 2.0, 3.0]), 1,
+                    np.array([-1.0, 0.0, 1.0, 2.0]), np.array([0.0, 3.0, 1.0, -4.0]))
+assert isinstance(res, tuple) and len(res) == 3, "optimizer_gap should return (a_star, promised, actual)"
+res = np.array([expect_float(v, n) for v, n in zip(res, ("a_star", "promised", "actual"))])
+record("q4_visible/line", res)
+expect_close(res[0], 2.0, "a_star should be 2: the argmax of the model over the whole grid, even "
+             "outside the logged actions")
+expect_close(res[1], 5.0, "promised should be r_hat(2) = 5 (np.polyval expects np.polyfit's order)")
+expect_close(res[2], -4.0, "actual should be the true reward at a_star (-4), not the best true reward (3)")
+# A parabola with its top at a = 0.5, inside the data: no gap.
+_g = np.linspace(-1.0, 2.0, 7)
+res = optimizer_gap(np.array([-1.0, 0.0, 1.0, 2.0]), np.array([-2.25, -0.25, -0.25, -2.25]), 2,
+                    _g, -(_g - 0.5) ** 2)
+res = np.array([expect_float(v, n) for v, n in zip(res, ("a_star", "promised", "actual"))])
+record("q4_visible/parabola", res, atol=1e-9)
+expect_close(res, [0.5, 0.0, 0.0], "r_hat(a) = -(a - 0.5)^2 peaks at 0.5 with value 0, as does the truth")
+print("TODO 4: visible checks passed; hidden checks run when your notebook is graded.")
+
+# %% nbgrader={"grade": true, "grade_id": "q4_hidden", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
+# Hidden checks for TODO 4 run here when your notebook is graded.
+### BEGIN HIDDEN TESTS
+_rng, _cases = grading_rng("q4_hidden"), []
+_grid = np.linspace(-1.5, 1.5, 301)
+for _deg, _N, _width in [(1, 20, 0.3), (2, 200, 0.25), (3, 500, 0.3), (4, 400, 0.6)]:
+    _a = np.clip(_rng.normal(_rng.uniform(-0.4, 0.4), _width, _N), -1.0, 1.0)   # a narrow log
+    _r = np.sin(3.0 * _a + _rng.uniform(0, 6.3)) + 0.1 * _rng.normal(size=_N)
+    _truth = _rng.normal(size=_grid.size)
+    _res = optimizer_gap(_a.copy(), _r.copy(), _deg, _grid.copy(), _truth.copy())
+    assert isinstance(_res, tuple) and len(_res) == 3, "optimizer_gap should return (a_star, promised, actual)"
+    _res = np.array([expect_float(v, n) for v, n in zip(_res, ("a_star", "promised", "actual"))])
+    record(f"q4_hidden/deg{_deg}", _res, rtol=1e-5, atol=1e-8,
+           hint=f"optimizer_gap differs from the reference for a degree-{_deg} model on a random log: fit by "
+                "least squares, take the argmax over the whole grid, report the model and the truth there")
+    _cases.append((_a, _r, _deg, _truth, _res))
+### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
+def _ref_gap(a, r, deg, grid, truth):
+    X = lambda x: x[:, None] ** np.arange(deg + 1)
+    w = np.linalg.lstsq(X(a), r, rcond=None)[0]
+    m = X(grid) @ w
+    i = np.argmax(m)
+    return np.array([grid[i], m[i], truth[i]])
+
+for _a, _r, _deg, _truth, _res in _cases:
+    expect_close(_res, _ref_gap(_a, _r, _deg, _grid, _truth),
+                 f"optimizer_gap differs from the reference for a degree-{_deg} model", rtol=1e-5)
+### END HIDDEN TESTS
+
+# %% [markdown]
+# ## 5. Misconception: more data fixes it
+#
+# If overestimation came from too little data, more data would cure it. Test it. Take
+# the chapter's narrow logger $\pi_\beta$ and let its log grow from about 30 to 100,000
+# interactions (log-spaced sizes; each log is the start of the next, all from the
+# *same* $\pi_\beta$). At every size fit the cubic model with your `optimizer_gap`, let
+# the optimizer pick over the whole axis and compare the promise with the truth.
+# Then repeat with a logger that tried *every* action (uniform over the axis): the same
+# sizes, the same model, wider coverage. Each size is run on 10 independent logs and the
+# table shows the medians (given).
+
+# %% nbgrader={"grade": false, "grade_id": "more_data_run", "locked": true, "schema_version": 3, "solution": false, "task": false}
+# Given: the "more data" experiment, with your optimizer_gap.
+SIZES = np.unique(np.logspace(1.5, 5, 8).round().astype(int))     # 32, 100, 316, ..., 100000
+N_REPEATS = 10
+grid, truth = support.ACTION_GRID, support.true_reward(support.ACTION_GRID)
+narrow_gap = wide_gap = narrow_picks = wide_picks = None   # filled by your optimizer_gap below
+runs = {}
+for coverage in ("narrow", "wide"):
+    out = np.zeros((N_REPEATS, SIZES.size, 3))                   # (repeat, size, (a*, promised, true))
+    for rep in range(N_REPEATS):
+        actions, rewards = support.sample_log(int(SIZES[-1]), coverage, seed=rep)
+        for j, n in enumerate(SIZES):
+            out[rep, j] = optimizer_gap(actions[:n], rewards[:n], support.MODEL_DEGREE, grid, truth)
+    runs[coverage] = out
+narrow_picks, wide_picks = np.median(runs["narrow"], axis=0), np.median(runs["wide"], axis=0)   # (S, 3)
+narrow_gap = np.median(runs["narrow"][:, :, 1] - runs["narrow"][:, :, 2], axis=0)              # (S,)
+wide_gap = np.median(runs["wide"][:, :, 1] - runs["wide"][:, :, 2], axis=0)
+
+print("                 narrow pi_beta (the hump)        wide coverage (every action)")
+print("     n     pick  promised   true    gap      pick  promised   true    gap")
+for j, n in enumerate(SIZES):
+    print(f"{n:6d}   {narrow_picks[j, 0]:6.2f} {narrow_picks[j, 1]:8.2f} {narrow_picks[j, 2]:7.2f} "
+          f"{narrow_gap[j]:6.2f}    {wide_picks[j, 0]:6.2f} {wide_picks[j, 1]:8.2f} {wide_picks[j, 2]:7.2f} "
+          f"{wide_gap[j]:6.2f}")
+print(f"best true reward anywhere: {truth.max():.2f} at a = {grid[np.argmax(truth)]:.2f}")
+fig, ax = plt.subplots(figsize=(6.5, 3.6), layout="constrained")
+support.plot_more_data(ax, SIZES, narrow_picks[:, 1:], wide_picks[:, 1:], truth.max())
+plt.show()
+
+# %% nbgrader={"grade": true, "grade_id": "q5_more_data", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
+# Visible checks: volume without coverage, measured with your optimizer_gap.
+expect_array(narrow_gap, (SIZES.size,), "narrow_gap")
+expect_array(wide_gap, (SIZES.size,), "wide_gap")
+record("q5_more_data/narrow_gap", narrow_gap, rtol=1e-5, hint="the narrow-log experiment differs from the reference")
+record("q5_more_data/wide_gap", wide_gap, rtol=1e-5, hint="the wide-coverage experiment differs from the reference")
+record("q5_more_data/narrow_true", narrow_picks[:, 2], rtol=1e-5, hint="the narrow-log picks differ from the reference")
+_big = SIZES >= 1000
+assert np.all(narrow_gap[_big] > 3), (
+    f"with 1000+ logged actions from the hump the model should still promise > 3 more than the truth "
+    f"at its peak; got gaps {np.round(narrow_gap[_big], 2).tolist()}: does the optimizer search the whole grid?")
+assert narrow_gap[-1] > 0.5 * narrow_gap[SIZES == 1000][0], (
+    "from 1000 to 100000 actions of the same pi_beta the gap should not close")
+assert np.all(np.abs(wide_gap[_big]) < 0.3), (
+    f"with wide coverage the promise should match the truth at the pick (|gap| < 0.3); got "
+    f"{np.round(wide_gap[_big], 2).tolist()}")
+assert wide_picks[-1, 2] > narrow_picks[-1, 2] + 1.0, "with coverage the optimizer's pick should be far better"
+print("More data: visible checks passed; hidden checks run when your notebook is graded.")
+### BEGIN HIDDEN TESTS
+### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
+def _ref_promise_minus_truth(a, r):
+    w = np.linalg.lstsq(a[:, None] ** np.arange(support.MODEL_DEGREE + 1), r, rcond=None)[0]
+    m = (grid[:, None] ** np.arange(support.MODEL_DEGREE + 1)) @ w
+    return m.max() - truth[np.argmax(m)]
+
+for _cov, _gap in (("narrow", narrow_gap), ("wide", wide_gap)):
+    _g = np.zeros((N_REPEATS, SIZES.size))
+    for _rep in range(N_REPEATS):
+        _a, _r = support.sample_log(int(SIZES[-1]), _cov, seed=_rep)
+        for _j, _n in enumerate(SIZES):
+            _g[_rep, _j] = _ref_promise_minus_truth(_a[:_n], _r[:_n])
+    expect_close(_gap, np.median(_g, axis=0), f"the {_cov} experiment differs from the reference", rtol=1e-5)
+### END HIDDEN TESTS
+
+# %% [markdown]
+# The lecture shows the same thing on a log scale: as you add data, the model's
+# promise and the reward actually obtained do not come together, because more data of
+# the same wrong distribution still leaves the OOD actions unsupported. The optimizer
+# always finds the gap. A billion miles of highway driving still contains almost no
+# examples of swerving hard left at 70 mph, so a value function will still happily
+# over-value "swerve hard left", and the policy will still chase it.
+#
+# What you need is not more data but **coverage** of the actions your policy wants to
+# take. Volume without coverage does not close the support gap; it just makes you more
+# confident in the supported region while the unsupported region stays a fantasy. With
+# coverage, the same model and the same optimizer find the true peak.
+#
+# ## 6. The demo: data coverage vs the policy's peak
+#
+# The shaded hump is the behavior data $\pi_\beta$ over the action axis. The dashed
+# curve is the true reward; the warm curve is the learned model (accurate under the
+# hump, wild outside it). The marker is where the policy's optimizer lands; the grey
+# band is how far from the data it may search. Slide the policy's aggressiveness: at 0
+# it stays inside the data (safe, modest reward); push it right and its peak leaves the
+# hump: the model promises a huge value but the true reward there (the cross)
+# collapses. That gap is distributional shift made visible.
+
+# %% nbgrader={"grade": false, "grade_id": "demo", "locked": true, "schema_version": 3, "solution": false, "task": false}
+# Given: the interactive demo (a static figure is shown where widgets cannot run).
+support.coverage_demo()
+
+# %% [markdown]
+# ## 7. Check your understanding
+#
+# **Question.** A robotics team has 10x more logged driving data and offline
+# Q-learning still over-values dangerous maneuvers. Why doesn't more data fix it?
+#
+# - **A.** Ten times is not enough: the gap closes at a rate of $1/\sqrt{n}$, so with
+#   100x more data the over-valuation would be gone.
+# - **B.** More data makes the Q-network overfit the logged maneuvers, which inflates
+#   the values of all the others.
+# - **C.** The new data comes from the same behavior policy, so the dangerous maneuvers
+#   are still (almost) never in the log: they stay out of support, the value function
+#   still extrapolates there unchecked, and the max still finds them.
+# - **D.** Offline Q-learning ignores the rewards in the log, so the amount of data does
+#   not matter.
+#
+# Set `answer_more_data` to the letter of your answer.
+
+# %% nbgrader={"grade": false, "grade_id": "q6_answer", "locked": false, "schema_version": 3, "solution": true, "task": false}
+answer_more_data = None   # "A", "B", "C" or "D"
+### BEGIN SOLUTION
+answer_more_data = "C"
+### END SOLUTION
+
+# %% nbgrader={"grade": true, "grade_id": "q6_check", "locked": true, "points": 1, "schema_version": 3, "solution": false, "task": false}
+record("q6", expect_choice(answer_more_data, ("A", "B", "C", "D"), "answer_more_data"),
+       hint="not quite: reread what more data of the same distribution does to the unsupported actions")
+print("Question: your answer is recorded; it is checked when your notebook is graded.")
+### BEGIN HIDDEN TESTS
+### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
+assert answer_more_data == "C", (
+    "not quite: volume without coverage leaves the dangerous maneuvers out of support, where the "
+    "value function extrapolates unchecked and the max finds them")
+### END HIDDEN TESTS
+
+# %% [markdown]
+# ## What to remember
+# - The behavior policy $\pi_\beta(a|s)$ is the distribution of actions in the log; all
+#   you ever see of it is the log, so you estimate it.
+# - In support: $\pi_\beta$ meaningfully positive. OOD: $\pi_\beta \approx 0$, where the
+#   learned model is free to say anything and nothing can check it.
+# - Distributional shift is how much the learned policy wants actions $\pi_\beta$ did not
+#   provide: its OOD mass, or its KL from $\pi_\beta$ (infinite as soon as it uses an
+#   action the log never tried).
+# - More data of the same distribution does not close the gap; coverage of the actions
+#   the policy wants does. Every offline RL algorithm in the chapters ahead is a
+#   different way of keeping the policy's peak under (or honest about) the hump.

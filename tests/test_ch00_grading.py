@@ -1,0 +1,140 @@
+"""Grading ch00 with nbgrader: the reference scores full marks, the blank lab 0, and every
+plausible wrong answer loses its TODO's points (plus those of TODOs that use it), nothing else.
+
+All submissions are graded in one `grade_lab` run, the way a TA would.
+"""
+import csv
+import shutil
+
+import nbformat
+import pytest
+
+from autograder.grade import grade_lab
+from conftest import REPO
+
+LAB = "ch00_runaway_bandit"
+SOLUTION = REPO / "solutions" / LAB / f"{LAB}.ipynb"
+BLANK = REPO / "labs" / LAB / f"{LAB}.ipynb"
+
+# TODO -> the graded cells built on it: q2's naive policy uses q1's model, q3 scores q2's
+# action, q4 restricts q2's greedy action and scores it with q3, q5 compares them all.
+DOWNSTREAM = {"q1": {"q2", "q3", "q4", "q5"}, "q2": {"q3", "q4", "q5"}, "q3": {"q4", "q5"},
+              "q4": {"q5"}, "q6": set()}
+
+_GAPS = ("gaps = np.abs(np.asarray(actions, dtype=float)[:, None] - "
+         "np.asarray(logged_actions, dtype=float)[None, :])")
+
+# (student id, TODO, cell grade_id, text in the reference, the wrong version)
+MUTANTS = [
+    ("q1_no_bias", "q1", "q1_value_model", "np.arange(degree + 1)", "np.arange(1, degree + 1)"),
+    ("q1_no_ridge", "q1", "q1_value_model",
+     "gram = phi.T @ phi + ridge * np.eye(degree + 1)", "gram = phi.T @ phi"),
+    ("q1_ridge_added_everywhere", "q1", "q1_value_model",
+     "gram = phi.T @ phi + ridge * np.eye(degree + 1)", "gram = phi.T @ phi + ridge"),
+    ("q1_bias_not_penalised", "q1", "q1_value_model",
+     "gram = phi.T @ phi + ridge * np.eye(degree + 1)",
+     "gram = phi.T @ phi + ridge * np.diag(np.r_[0.0, np.ones(degree)])"),
+    ("q2_index_into_subset", "q2", "q2_greedy_action",
+     "return int(np.argmax(np.where(allowed, q_values, -np.inf)))", "return int(np.argmax(q_values[allowed]))"),
+    ("q2_masks_with_zero", "q2", "q2_greedy_action",
+     "np.where(allowed, q_values, -np.inf)", "np.where(allowed, q_values, 0.0)"),
+    ("q2_ignores_allowed", "q2", "q2_greedy_action",
+     "return int(np.argmax(np.where(allowed, q_values, -np.inf)))", "return int(np.argmax(q_values))"),
+    ("q2_naive_over_logged_only", "q2", "q2_greedy_action",
+     "naive_index = greedy_action(q_hat)",
+     'naive_index = int(log["actions"][greedy_action(q_hat[log["actions"]])])'),
+    ("q3_regret_sign_flipped", "q3", "q3_score_action",
+     "float(np.max(true_reward)) - true", "true - float(np.max(true_reward))"),
+    ("q3_argmax_not_max", "q3", "q3_score_action",
+     "float(np.max(true_reward)) - true", "float(np.argmax(true_reward)) - true"),
+    ("q3_overestimate_from_model_max", "q3", "q3_score_action",
+     "float(q_values[index]) - true", "float(np.max(q_values)) - true"),
+    ("q4_no_abs", "q4", "q4_logged_support", _GAPS, _GAPS.replace("gaps = np.abs(", "gaps = (")),
+    ("q4_distance_to_mean", "q4", "q4_logged_support", _GAPS,
+     "gaps = np.abs(np.asarray(actions, dtype=float)[:, None] - np.mean(logged_actions))"),
+    ("q4_range_not_nearest", "q4", "q4_logged_support",
+     f"    {_GAPS}\n    return gaps.min(axis=1) <= tol",
+     "    a = np.asarray(actions, dtype=float)\n"
+     "    return (a >= np.min(logged_actions) - tol) & (a <= np.max(logged_actions) + tol)"),
+    ("q4_conservative_ignores_support", "q4", "q4_logged_support",
+     "cons_index = greedy_action(q_hat, in_support)", "cons_index = greedy_action(q_hat)"),
+    ("q6_wrong_letter", "q6", "q6_answer", 'answer_offline_question = "B"', 'answer_offline_question = "C"'),
+]
+
+
+def mutate(grade_id: str, old: str, new: str) -> nbformat.NotebookNode:
+    nb = nbformat.read(SOLUTION, as_version=4)
+    cell = next(c for c in nb.cells if c.metadata.get("nbgrader", {}).get("grade_id") == grade_id)
+    assert cell.source.count(old) == 1, f"mutant text not found once in {grade_id}: {old!r}"
+    cell.source = cell.source.replace(old, new)
+    return nb
+
+
+@pytest.fixture(scope="module")
+def graded(tmp_path_factory):
+    subs = tmp_path_factory.mktemp("submissions")
+    (subs / "reference" / LAB).mkdir(parents=True)
+    shutil.copy(SOLUTION, subs / "reference" / LAB / f"{LAB}.ipynb")
+    shutil.copy(BLANK, subs / "blank.ipynb")                 # flat LMS-style layout
+    for student, _, grade_id, old, new in MUTANTS:
+        (subs / student).mkdir()
+        nbformat.write(mutate(grade_id, old, new), subs / student / f"{LAB}.ipynb")
+    out = tmp_path_factory.mktemp("out")
+    grade_lab(LAB, subs, out)
+    with open(out / "grades.csv") as fh:
+        rows = {row["student_id"]: row for row in csv.DictReader(fh)}
+    print("\n" + "\n".join(f"{s:34s} {r['total']:>5} / {r['max']}  {r['status']}" for s, r in rows.items()))
+    return rows
+
+
+def cells(row):
+    return {k: float(v) for k, v in row.items() if k.startswith("q") and v != ""}
+
+
+def test_reference_scores_full_marks(graded):
+    row = graded["reference"]
+    assert row["status"] == "graded", row
+    assert float(row["total"]) == float(row["max"]) == 14.0, row
+
+
+def test_blank_lab_scores_zero_without_crashing(graded):
+    row = graded["blank"]
+    assert row["status"] == "graded", row
+    assert float(row["total"]) == 0.0 and all(v == 0 for v in cells(row).values()), row
+
+
+@pytest.mark.parametrize("student,todo", [(m[0], m[1]) for m in MUTANTS])
+def test_a_plausible_mistake_loses_its_todo_and_nothing_independent(graded, student, todo):
+    full = cells(graded["reference"])
+    row = graded[student]
+    assert row["status"] == "graded", row
+    got = cells(row)
+    own = {c for c in full if c.split("_")[0] == todo}
+    lost = {c for c in full if got[c] < full[c]}
+    # Visible checks may miss a subtle mistake; the hidden ones must not.
+    must_lose = {c for c in own if not c.endswith("_visible")}
+    assert must_lose <= lost, f"{student} kept points it should lose: {sorted(must_lose - lost)}"
+    allowed = own | {c for c in full if c.split("_")[0] in DOWNSTREAM[todo]}
+    assert lost <= allowed, f"{student} lost points of unrelated TODOs: {sorted(lost - allowed)}"
+
+
+def test_a_wrong_letter_loses_exactly_the_question(graded):
+    ref, got = graded["reference"], graded["q6_wrong_letter"]
+    own = sum(v for c, v in cells(ref).items() if c.startswith("q6"))
+    assert own > 0 and float(ref["total"]) - float(got["total"]) == pytest.approx(own), got
+
+
+def test_a_conservative_policy_that_ignores_the_support_loses_the_showdown(graded):
+    got = cells(graded["q4_conservative_ignores_support"])
+    assert got["q5_showdown"] == 0 and got["q1_hidden"] > 0 and got["q2_hidden"] > 0, got
+
+
+def test_hidden_checks_catch_what_visible_checks_miss(graded):
+    """These wrong answers pass their TODO's visible checks and lose only hidden points there."""
+    for student in ("q1_ridge_added_everywhere", "q3_overestimate_from_model_max"):
+        todo = student[:2]
+        got = cells(graded[student])
+        visible = [c for c in got if c.startswith(todo) and c.endswith("visible")]
+        assert visible and all(got[c] > 0 for c in visible), (student, got)
+        hidden = [c for c in got if c.startswith(todo) and c.endswith("hidden")]
+        assert hidden and all(got[c] == 0 for c in hidden), (student, got)

@@ -1,0 +1,159 @@
+"""Grading ch03 with nbgrader: the reference scores full marks, the blank lab 0, and every
+plausible wrong answer loses its TODO's hidden points (and perhaps those of the cells built
+on it), nothing of independent TODOs.
+
+All submissions are graded in one `grade_lab` run, the way a TA would.
+"""
+import csv
+import json
+import shutil
+
+import nbformat
+import pytest
+
+from autograder.grade import grade_lab
+from conftest import REPO
+
+LAB = "ch03_support"
+SOLUTION = REPO / "solutions" / LAB / f"{LAB}.ipynb"
+BLANK = REPO / "labs" / LAB / f"{LAB}.ipynb"
+
+# TODO -> the graded cells whose values come from it (q2 and q3 call q1, q3 calls q2,
+# the "more data" experiment q5 runs q4).
+DOWNSTREAM = {"q1": {"q2", "q3"}, "q2": {"q3"}, "q3": set(), "q4": {"q5"}, "q6": set()}
+
+_HISTOGRAM = ("    counts, _ = np.histogram(np.asarray(actions, dtype=float), "
+              "bins=np.asarray(bin_edges, dtype=float))")
+_KL_BODY = ("    used = pi > 0                                                      # 0 log 0 = 0\n"
+            "    if np.any(pi_beta_hat[used] == 0):                                 # acts where the log never did\n"
+            "        return float(np.inf)\n"
+            "    return float(np.sum(pi[used] * np.log(pi[used] / pi_beta_hat[used])))")
+_OOD = "return float(pi[~in_support(actions, bin_edges, threshold)].sum())"
+
+# (student id, TODO, cell grade_id, text in the reference, the wrong version)
+MUTANTS = [
+    ("q1_counts_not_normalised", "q1", "q1_estimate_pi_beta",
+     "return counts / counts.sum()", "return counts.astype(float)"),
+    ("q1_peak_normalised", "q1", "q1_estimate_pi_beta",
+     "return counts / counts.sum()", "return counts / counts.max()"),
+    ("q1_density_not_mass", "q1", "q1_estimate_pi_beta",
+     "return counts / counts.sum()", "return counts / counts.sum() / np.diff(bin_edges)"),
+    ("q1_assumes_even_bins", "q1", "q1_estimate_pi_beta", _HISTOGRAM,
+     "    edges = np.asarray(bin_edges, dtype=float)\n"
+     "    k = ((np.asarray(actions, dtype=float) - edges[0]) // (edges[1] - edges[0])).astype(int)\n"
+     "    counts = np.bincount(np.clip(k, 0, len(edges) - 2), minlength=len(edges) - 1)"),
+    ("q2_strict_threshold", "q2", "q2_in_support",
+     "estimate_pi_beta(actions, bin_edges) >= threshold", "estimate_pi_beta(actions, bin_edges) > threshold"),
+    ("q2_threshold_on_counts", "q2", "q2_in_support",
+     "return estimate_pi_beta(actions, bin_edges) >= threshold",
+     "return np.histogram(actions, bins=bin_edges)[0] >= threshold"),
+    ("q3_weighs_by_pi_beta", "q3", "q3_shift", _OOD,
+     "return float(estimate_pi_beta(actions, bin_edges)[~in_support(actions, bin_edges, threshold)].sum())"),
+    ("q3_in_support_mass", "q3", "q3_shift", _OOD,
+     "return float(pi[in_support(actions, bin_edges, threshold)].sum())"),
+    ("q3_ood_at_threshold", "q3", "q3_shift", _OOD,
+     "return float(pi[estimate_pi_beta(actions, bin_edges) <= threshold].sum())"),
+    ("q3_kl_log_of_zero", "q3", "q3_shift", _KL_BODY,
+     "    return float(np.sum(pi * np.log(pi / pi_beta_hat)))"),
+    ("q3_kl_reversed", "q3", "q3_shift", _KL_BODY,
+     "    seen = pi_beta_hat > 0\n"
+     "    return float(np.sum(pi_beta_hat[seen] * np.log(pi_beta_hat[seen] / pi[seen])))"),
+    ("q4_true_best_not_true_there", "q4", "q4_optimizer_gap",
+     "float(model[i]), float(true_on_grid[i])", "float(model[i]), float(np.max(true_on_grid))"),
+    ("q4_coefficients_reversed", "q4", "q4_optimizer_gap",
+     "model = np.polyval(coef, np.asarray(grid, dtype=float))",
+     "model = np.asarray(grid, dtype=float)[:, None] ** np.arange(degree + 1) @ coef"),
+    ("q4_optimizer_stays_in_data", "q4", "q4_optimizer_gap",
+     "i = int(np.argmax(model))",
+     "inside = (np.asarray(grid) >= np.min(actions)) & (np.asarray(grid) <= np.max(actions))\n"
+     "    i = int(np.flatnonzero(inside)[np.argmax(model[inside])])"),
+    ("q6_wrong_letter", "q6", "q6_answer", 'answer_more_data = "C"', 'answer_more_data = "A"'),
+]
+
+
+def mutate(grade_id: str, old: str, new: str) -> nbformat.NotebookNode:
+    nb = nbformat.read(SOLUTION, as_version=4)
+    cell = next(c for c in nb.cells if c.metadata.get("nbgrader", {}).get("grade_id") == grade_id)
+    assert cell.source.count(old) == 1, f"mutant text not found once in {grade_id}: {old!r}"
+    cell.source = cell.source.replace(old, new)
+    return nb
+
+
+@pytest.fixture(scope="module")
+def graded(tmp_path_factory):
+    subs = tmp_path_factory.mktemp("submissions")
+    (subs / "reference" / LAB).mkdir(parents=True)
+    shutil.copy(SOLUTION, subs / "reference" / LAB / f"{LAB}.ipynb")
+    shutil.copy(BLANK, subs / "blank.ipynb")                 # flat LMS-style layout
+    (subs / "no_notebook").mkdir()                           # a student who submitted nothing
+    for student, _, grade_id, old, new in MUTANTS:
+        (subs / student).mkdir()
+        nbformat.write(mutate(grade_id, old, new), subs / student / f"{LAB}.ipynb")
+    out = tmp_path_factory.mktemp("out")
+    grade_lab(LAB, subs, out)
+    with open(out / "grades.csv") as fh:
+        return {row["student_id"]: row for row in csv.DictReader(fh)}
+
+
+def cells(row):
+    return {k: float(v) for k, v in row.items() if k.startswith("q") and v != ""}
+
+
+def test_every_graded_cell_is_a_column(graded):
+    row = graded["reference"]
+    assert set(cells(row)) == {"q1_visible", "q1_hidden", "q2_visible", "q2_hidden", "q3_visible",
+                               "q3_hidden", "q4_visible", "q4_hidden", "q5_more_data", "q6_check"}, row
+
+
+def test_reference_scores_full_marks(graded):
+    row = graded["reference"]
+    assert row["status"] == "graded", row
+    assert float(row["total"]) == float(row["max"]) == 15, row
+
+
+def test_blank_lab_scores_zero_without_crashing(graded):
+    row = graded["blank"]
+    assert row["status"] == "graded", row
+    assert float(row["total"]) == 0.0 and all(v == 0 for v in cells(row).values()), row
+
+
+def test_a_missing_notebook_is_reported_not_zeroed_silently(graded):
+    assert graded["no_notebook"]["status"] == "missing"
+
+
+@pytest.mark.parametrize("student,todo", [(m[0], m[1]) for m in MUTANTS])
+def test_a_plausible_mistake_loses_its_todo_and_nothing_independent(graded, student, todo):
+    assert graded[student]["status"] == "graded", graded[student]
+    full = cells(graded["reference"])
+    got = cells(graded[student])
+    own = {c for c in full if c.split("_")[0] == todo}
+    lost = {c for c in full if got[c] < full[c]}
+    # Visible checks may miss a subtle mistake; the hidden ones must not.
+    must_lose = {c for c in own if not c.endswith("_visible")}
+    assert must_lose <= lost, f"{student} kept points it should lose: {sorted(must_lose - lost)}"
+    allowed = own | {c for c in full if c.split("_")[0] in DOWNSTREAM[todo]}
+    assert lost <= allowed, f"{student} lost points of unrelated TODOs: {sorted(lost - allowed)}"
+
+
+@pytest.mark.parametrize("student", ["q3_weighs_by_pi_beta", "q3_kl_log_of_zero", "q6_wrong_letter"])
+def test_a_wrong_answer_in_an_independent_todo_loses_exactly_its_points(graded, student):
+    ref, got = graded["reference"], graded[student]
+    todo = student.split("_")[0]
+    own = sum(v for c, v in cells(ref).items() if c.split("_")[0] == todo)
+    assert float(ref["total"]) - float(got["total"]) == pytest.approx(own), json.dumps(got)
+
+
+def test_hidden_checks_catch_what_visible_checks_miss(graded):
+    """These wrong answers pass every visible check and lose only hidden points."""
+    for student in ("q1_assumes_even_bins", "q3_ood_at_threshold"):
+        got = cells(graded[student])
+        visible = [c for c in got if c.startswith(student[:2]) and c.endswith("visible")]
+        assert visible and all(got[c] > 0 for c in visible), (student, got)
+        hidden = [c for c in got if c.startswith(student[:2]) and c.endswith("hidden")]
+        assert hidden and all(got[c] == 0 for c in hidden), (student, got)
+
+
+def test_the_more_data_cell_catches_a_broken_model(graded):
+    """A model evaluated with its coefficients in the wrong order breaks the experiment too."""
+    assert cells(graded["q4_coefficients_reversed"])["q5_more_data"] == 0
+    assert cells(graded["q4_optimizer_stays_in_data"])["q5_more_data"] == 0

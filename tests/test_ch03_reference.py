@@ -1,0 +1,142 @@
+"""The chapter 3 reference reproduces the lecture's claims about the behavior policy and
+support (more data of the same distribution does not close the gap; coverage does), and the
+"Data coverage vs the policy's peak" demo behaves as the lecture says."""
+import time
+
+import numpy as np
+import pytest
+
+from conftest import load_reference
+from labkit import support
+
+LAB = "ch03_support"
+
+
+@pytest.fixture(scope="module")
+def ref():
+    return load_reference(LAB)
+
+
+def test_the_log_is_a_hump_and_its_estimate_matches_the_true_pi_beta(ref):
+    p = ref["pi_beta_hat"]
+    assert p.shape == (support.N_BINS,) and p.sum() == pytest.approx(1.0) and (p >= 0).all()
+    assert support.BIN_CENTRES[np.argmax(p)] == pytest.approx(support.HUMP_MEAN, abs=0.1)
+    assert np.abs(p - support.pi_beta_bins()).max() < 0.02, "2000 samples estimate the hump well"
+    assert (p[support.BIN_CENTRES > 0] == 0).all(), "the log never tried the right half of the axis"
+    mask = ref["support_bins"]
+    inside = support.BIN_CENTRES[mask]
+    assert mask.dtype == bool and mask.sum() >= 10
+    assert np.all(np.diff(np.flatnonzero(mask)) == 1), "the support is one contiguous hump"
+    assert inside.min() < support.HUMP_MEAN < inside.max() < -0.2
+
+
+def test_more_data_from_the_same_pi_beta_does_not_close_the_gap(ref):
+    sizes, gap, picks = ref["SIZES"], ref["narrow_gap"], ref["narrow_picks"]
+    assert sizes[0] < 50 and sizes[-1] == 100_000 and np.all(np.diff(np.log10(sizes)) == pytest.approx(0.5, abs=0.02))
+    big = sizes >= 1000
+    assert np.all(gap[big] > 4), gap                       # the model promises far more than it delivers
+    assert gap[-1] > 0.8 * gap[big][0], "from 1e3 to 1e5 actions the gap does not shrink"
+    assert np.all(picks[big, 0] == support.A_MAX), "the optimizer always runs to the edge of the axis"
+    assert np.all(picks[big, 2] < -1.5), "where the true reward has collapsed"
+
+
+def test_coverage_closes_the_gap_and_finds_the_true_peak(ref):
+    gap, picks, truth = ref["wide_gap"], ref["wide_picks"], ref["truth"]
+    assert np.all(np.abs(gap[ref["SIZES"] >= 100]) < 0.2), gap
+    assert np.all(picks[:, 2] > truth.max() - 0.05), "with coverage the pick is (almost) the true best"
+    assert picks[-1, 2] > ref["narrow_picks"][-1, 2] + 2
+
+
+def test_shift_is_zero_for_policies_inside_the_support(ref):
+    ood_mass, kl = ref["ood_mass"], ref["kl_to_behavior"]
+    actions, edges, t = ref["log_actions"], ref["bin_edges"], support.SUPPORT_THRESHOLD
+    mask, p = ref["support_bins"], ref["pi_beta_hat"]
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        pi = np.zeros(mask.size)
+        pi[mask] = rng.dirichlet(np.ones(mask.sum()))
+        assert ood_mass(pi, actions, edges, t) == 0.0
+        assert np.isfinite(kl(pi, actions, edges)) and kl(pi, actions, edges) >= 0
+    within = np.where(mask, p, 0.0) / p[mask].sum()             # cloning, restricted to the support
+    assert ood_mass(within, actions, edges, t) == 0.0
+    assert kl(p, actions, edges) == 0.0 and ood_mass(p, actions, edges, t) == pytest.approx(1 - p[mask].sum())
+    table = ref["shift_table"]
+    assert table["behavior cloning"][1] == 0.0 and table["behavior cloning"][0] < 0.05
+    assert 0 < table["cautious improver"][0] < 0.2 and np.isfinite(table["cautious improver"][1])
+    assert table["greedy on the model"] == (1.0, np.inf)
+
+
+def test_the_learned_model_is_accurate_under_the_hump_and_wild_outside():
+    a = support.ACTION_GRID
+    err = np.abs(support.learned_model(a) - support.true_reward(a))
+    under = np.abs(a - support.HUMP_MEAN) <= 2 * support.HUMP_STD
+    assert err[under].max() < 0.05
+    assert support.learned_model(1.0) - support.true_reward(1.0) > 4
+
+
+def test_the_logs_are_deterministic_nested_and_inside_the_axis():
+    for coverage in ("narrow", "wide"):
+        a, r = support.sample_log(5000, coverage, seed=4)
+        a2, r2 = support.sample_log(5000, coverage, seed=4)
+        assert np.array_equal(a, a2) and np.array_equal(r, r2)
+        assert a.min() >= support.A_MIN and a.max() <= support.A_MAX
+        small = support.sample_log(100, coverage, seed=4)
+        assert not np.array_equal(support.sample_log(100, coverage, seed=5)[0], small[0])
+        np.testing.assert_allclose(r - support.true_reward(a), 0, atol=5 * support.NOISE_STD)
+    a, _ = support.sample_log(20000, "narrow", seed=1)
+    assert a.mean() == pytest.approx(support.HUMP_MEAN, abs=0.01) and a.std() == pytest.approx(support.HUMP_STD, abs=0.01)
+    assert support.pi_beta_bins().sum() == pytest.approx(1.0)
+
+
+def test_demo_slider_moves_the_peak_out_of_the_hump():
+    box = support.coverage_demo()
+    slider, image = box.controls["aggressiveness"], box.children[1]
+    assert (slider.min, slider.max, slider.value) == (0.0, 1.0, 0.0)
+    assert slider.description == "Policy aggressiveness (leave the data)"
+    assert box.status.value == "Inside the hump: model and truth agree."
+    assert box.state["in_support"] and box.state["promised"] == pytest.approx(box.state["true"], abs=0.05)
+    seen, gaps = {image.value}, []
+    for value in (0.25, 0.5, 0.75, 1.0):
+        start = time.perf_counter()
+        slider.value = value
+        print(f"slider to {value}: {time.perf_counter() - start:.3f} s")  # measured, not asserted
+        assert box.state["aggressiveness"] == value and not box.state["in_support"]
+        assert box.status.value.startswith("Warning: the peak left the hump"), box.status.value
+        seen.add(image.value)
+        gaps.append(box.state["promised"] - box.state["true"])
+    assert len(seen) == 5, "each slider position should draw a different figure"
+    assert np.all(np.diff(gaps) > 0) and gaps[-1] > 4, gaps
+    assert box.state["action"] == support.A_MAX and f"{box.state['true']:.2f}" in box.status.value
+    slider.value = 0.0
+    assert box.status.value == "Inside the hump: model and truth agree." and box.state["aggressiveness"] == 0.0
+
+
+def test_demo_every_slider_move_is_fast():
+    box = support.coverage_demo()
+    slider = box.controls["aggressiveness"]
+    start = time.perf_counter()
+    for value in np.round(np.arange(0.0, 1.0001, 0.05), 2):
+        slider.value = float(value)
+    print(f"mean slider move {(time.perf_counter() - start) / 21:.3f} s")  # measured, not asserted
+
+
+def test_demo_has_a_static_fallback():
+    box = support.coverage_demo()
+    bundle = box._repr_mimebundle_()
+    assert "application/vnd.jupyter.widget-view+json" in bundle
+    assert bundle["image/png"].startswith(b"\x89PNG")
+
+
+def test_demo_renders_as_a_static_figure_without_a_kernel():
+    """With no widget state saved (JupyterLab's default), nbconvert falls back to the PNG."""
+    import nbformat
+    from nbconvert import HTMLExporter
+
+    from conftest import REPO, execute
+
+    nb, _ = execute(REPO / "solutions" / LAB / f"{LAB}.ipynb", store_widget_state=False)
+    demo = next(c for c in nb.cells if c.id == "demo")
+    bundle = demo.outputs[0]["data"]
+    assert "application/vnd.jupyter.widget-view+json" in bundle and "image/png" in bundle
+    html, _ = HTMLExporter().from_notebook_node(nbformat.from_dict({**nb, "cells": [demo]}))
+    assert "data:image/png;base64" in html, "the demo shows nothing without a kernel"
