@@ -6,16 +6,23 @@ another machine, gives byte-identical files.
 """
 from __future__ import annotations
 
+import base64
+import fnmatch
+import hashlib
+import json
 import logging
+import os
 import shutil
 import tempfile
 from pathlib import Path
+
+import nbgrader
 
 import nbformat
 from nbgrader.converters import GenerateAssignment
 
 from autograder import notebooks
-from autograder.course import LABS, SOLUTIONS, UsageError, coursedir, nbgrader_config
+from autograder.course import IGNORE, LABS, SOLUTIONS, UsageError, cache_dir, coursedir, nbgrader_config
 
 
 def sync_source(lab: str, solutions: Path = SOLUTIONS) -> bool:
@@ -25,8 +32,44 @@ def sync_source(lab: str, solutions: Path = SOLUTIONS) -> bool:
     return notebooks.write(nb, lab_dir / f"{lab}.ipynb")
 
 
+def _release_key(lab: str, solutions: Path) -> str:
+    """A hash of everything nbgrader reads to make the release (the files it copies)."""
+    digest = hashlib.sha256(f"{lab}|{nbgrader.__version__}|{IGNORE}".encode())
+    for path in sorted(p for p in (solutions / lab).rglob("*") if p.is_file()):
+        rel = path.relative_to(solutions / lab).as_posix()
+        if any(fnmatch.fnmatch(part, pat) for part in rel.split("/") for pat in IGNORE):
+            continue
+        digest.update(rel.encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()
+
+
 def render_release(lab: str, solutions: Path = SOLUTIONS) -> dict[str, bytes]:
-    """The student release of ``lab`` as {relative path: bytes}, built by nbgrader."""
+    """The student release of ``lab`` as {relative path: bytes}, built by nbgrader.
+
+    Cached by the hash of its inputs: nbgrader's run costs seconds and is deterministic.
+    """
+    cached = cache_dir("release") / f"{_release_key(lab, solutions)}.json"
+    if cached.exists():
+        return {k: base64.b64decode(v) for k, v in json.loads(cached.read_text()).items()}
+    files, gradebook = _render_release(lab, solutions)
+    for path, data in ((cached, json.dumps({k: base64.b64encode(v).decode() for k, v in files.items()}).encode()),
+                       (cached.with_suffix(".gradebook.db"), gradebook)):
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    return files
+
+
+def release_gradebook(lab: str, solutions: Path = SOLUTIONS) -> Path:
+    """The gradebook nbgrader filled while generating the release (cells, points, sources)."""
+    path = cache_dir("release") / f"{_release_key(lab, solutions)}.gradebook.db"
+    if not path.exists():
+        path.with_suffix(".json").unlink(missing_ok=True)
+        render_release(lab, solutions)
+    return path
+
+
+def _render_release(lab: str, solutions: Path) -> tuple[dict[str, bytes], bytes]:
     with tempfile.TemporaryDirectory(prefix="orl-build-") as tmp:
         tmp = Path(tmp)
         cfg = nbgrader_config(tmp, solutions, tmp / "release", tmp / "gradebook.db")
@@ -46,7 +89,7 @@ def render_release(lab: str, solutions: Path = SOLUTIONS) -> dict[str, bytes]:
                 files[rel] = notebooks.dumps(nb).encode("utf-8")
             else:
                 files[rel] = path.read_bytes()
-        return files
+        return files, (tmp / "gradebook.db").read_bytes()
 
 
 def build_lab(lab: str, solutions: Path = SOLUTIONS, labs: Path = LABS) -> list[str]:

@@ -102,10 +102,12 @@ def main(argv=None) -> int:
     p.set_defaults(func=cmd_export)
     p = sub.add_parser("data", help="regenerate data/ from its generators and update the manifest")
     p.set_defaults(func=cmd_data)
-    p = sub.add_parser("benchmark", help="time serial nbgrader vs this grader vs bare execution",
-                       add_help=False)
-    p.set_defaults(func=lambda a: __import__("autograder.benchmark").benchmark.main(a.rest))
-    p.add_argument("rest", nargs=argparse.REMAINDER)
+    sub.add_parser("benchmark", help="time serial nbgrader vs this grader vs bare execution "
+                                     "(options: -n N, --workers N)")
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["benchmark"]:       # its options are its own
+        from autograder.benchmark import main as benchmark
+        return benchmark(argv[1:])
     args = parser.parse_args(argv)
     try:
         return args.func(args)

@@ -25,6 +25,13 @@ SOURCE_ONLY = ["*.pct.py"]
 IGNORE = [".ipynb_checkpoints", "*.pyc", "__pycache__", "feedback", *SOURCE_ONLY]
 
 
+def cache_dir(kind: str) -> Path:
+    """A per-user cache folder (``$XDG_CACHE_HOME`` or ~/.cache) for derived, rebuildable data."""
+    root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "offline-rl-course" / kind
+    root.mkdir(parents=True, exist_ok=True)
+    return root
+
+
 class UsageError(Exception):
     """A problem the user can fix; the CLI prints it without a traceback."""
 

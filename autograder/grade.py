@@ -42,19 +42,22 @@ STATUSES = ("graded", "error", "timeout", "missing", "flagged")
 
 # --- the job a worker runs (a plain function of plain data: also a Dask task) ----------
 
-_MPL_CACHE: Path | None = None
-
-
 def _mpl_cache() -> Path:
-    """A matplotlib font cache built once per worker and copied into each sandbox."""
-    global _MPL_CACHE
-    if _MPL_CACHE is None or not _MPL_CACHE.exists():
-        import subprocess
-        _MPL_CACHE = Path(tempfile.mkdtemp(prefix="orl-mpl-"))
+    """A matplotlib font cache, built once per machine and copied into each sandbox."""
+    import subprocess
+    import matplotlib
+    from autograder.course import cache_dir
+    target = cache_dir("matplotlib") / matplotlib.__version__
+    if not target.exists():
+        build = Path(tempfile.mkdtemp(prefix="mpl-", dir=target.parent))
         subprocess.run([sys.executable, "-c", "import matplotlib.pyplot"], check=False,
-                       env={**os.environ, "MPLCONFIGDIR": str(_MPL_CACHE), "MPLBACKEND": "Agg"},
+                       env={**os.environ, "MPLCONFIGDIR": str(build), "MPLBACKEND": "Agg"},
                        capture_output=True)
-    return _MPL_CACHE
+        try:
+            os.replace(build, target)
+        except OSError:              # another worker finished first
+            shutil.rmtree(build, ignore_errors=True)
+    return target
 
 
 def run_job(job: dict) -> dict:
@@ -136,15 +139,20 @@ class Batch:
                 "limits": asdict(self.limits), "hide": [str(p) for p in self.hide],
                 "expose": [str(p) for p in self.expose], "data_dir": str(DATA), "bwrap": self.bwrap}
 
-    def reference_records(self) -> dict:
-        """Records of the reference notebook under the grader, cached per fingerprint."""
+    def cached_reference(self) -> dict | None:
         cache = self.out / "state" / "_reference.json"
         if cache.exists():
             data = json.loads(cache.read_text())
             if data.get("fingerprint") == self.fingerprint:
                 return data["records"]
+        return None
+
+    def reference_job(self) -> dict:
         built, _ = trusted.rebuild(self.source, self.source, self.release)
-        result = run_job(self.job("_reference", built))
+        return self.job("_reference", built)
+
+    def accept_reference(self, result: dict) -> dict:
+        """Records of the reference run, after checking it ran cleanly; cached per fingerprint."""
         executed = nbformat.reads(result["notebook"], as_version=4)
         failing = [(c.metadata.get("nbgrader", {}).get("grade_id"), o.get("ename"), o.get("evalue"))
                    for c in executed.cells for o in c.get("outputs", []) if o.get("output_type") == "error"
@@ -158,7 +166,7 @@ class Batch:
         if empty:
             raise UsageError(f"graded cells {empty} of {self.lab} record nothing: every graded cell must "
                              "call labkit.checks.record (see the README's convention)")
-        _atomic_json(cache, {"fingerprint": self.fingerprint, "records": records})
+        _atomic_json(self.out / "state" / "_reference.json", {"fingerprint": self.fingerprint, "records": records})
         return records
 
     def judge(self, sub: intake.Submission, result: dict | None, flags: list[str], reference) -> dict:
@@ -215,7 +223,7 @@ def grade_lab(lab: str, submissions: Path, out: Path, solutions: Path = SOLUTION
         unknown = sorted(set(students) - {s.student for s in subs})
         if unknown:
             raise UsageError(f"--student {', '.join(unknown)}: not among the submissions in {submissions}")
-    reference = batch.reference_records()
+    reference = batch.cached_reference()
 
     todo, rows = [], {}
     for sub in subs:
@@ -235,16 +243,28 @@ def grade_lab(lab: str, submissions: Path, out: Path, solutions: Path = SOLUTION
                 flags += [f"suspicious code: {f}" for f in trusted.scan(nb, batch.source)]
                 todo.append((sub, key, batch.job(sub.student, built), flags))
                 continue
-        row = batch.judge(sub, None, [], reference)
+        row = batch.judge(sub, None, [], {})
         row["key"] = key
         _atomic_json(state_file, row)
         rows[sub.student] = row
 
+    # The reference runs in the pool beside the first students; verdicts wait for it.
+    if reference is None:
+        todo.insert(0, (None, None, batch.reference_job(), None))
+    waiting = []
     for sub, key, result, flags in _execute(batch, todo, progress):
-        row = batch.judge(sub, result, flags, reference)
-        row["key"] = key
-        _atomic_json(out / "state" / f"{sub.slug}.json", row)
-        rows[sub.student] = row
+        if sub is None:
+            reference = batch.accept_reference(result)
+            continue
+        waiting.append((sub, key, result, flags))
+        if reference is None:
+            continue
+        for sub, key, result, flags in waiting:
+            row = batch.judge(sub, result, flags, reference)
+            row["key"] = key
+            _atomic_json(out / "state" / f"{sub.slug}.json", row)
+            rows[sub.student] = row
+        waiting = []
 
     ordered = [rows[s.student] for s in subs]
     from autograder.report import write_outputs
@@ -256,7 +276,7 @@ def _execute(batch: Batch, todo: list, progress: bool):
     if not todo:
         return
     from tqdm import tqdm
-    bar = tqdm(total=len(todo), desc=f"grading {batch.lab}", unit="nb", disable=not progress,
+    bar = tqdm(total=sum(sub is not None for sub, *_ in todo), desc=f"grading {batch.lab}", unit="nb", disable=not progress,
                file=sys.stderr)
     if batch.dask:
         from distributed import Client, as_completed as dask_completed
@@ -265,7 +285,7 @@ def _execute(batch: Batch, todo: list, progress: bool):
                        for sub, key, job, flags in todo}
             for future in dask_completed(futures):
                 sub, key, flags = futures[future]
-                bar.update()
+                bar.update(sub is not None)
                 yield sub, key, _safe(future.result, sub), flags
     else:
         import multiprocessing
@@ -274,7 +294,7 @@ def _execute(batch: Batch, todo: list, progress: bool):
             futures = {pool.submit(run_job, job): (sub, key, flags) for sub, key, job, flags in todo}
             for future in as_completed(futures):
                 sub, key, flags = futures[future]
-                bar.update()
+                bar.update(sub is not None)
                 yield sub, key, _safe(future.result, sub), flags
     bar.close()
 
@@ -284,7 +304,7 @@ def _safe(get, sub) -> dict:
     try:
         return get()
     except Exception as err:
-        return {"student": sub.student, "notebook": nbformat.writes(nbformat.v4.new_notebook()),
+        return {"student": getattr(sub, "student", "_reference"), "notebook": nbformat.writes(nbformat.v4.new_notebook()),
                 "state": "died", "reason": f"the grading worker failed: {type(err).__name__}: {err}"[:300],
                 "seconds": 0.0, "audit": []}
 

@@ -42,7 +42,8 @@ def _feedback_notebook(row: dict, batch) -> nbformat.NotebookNode:
 
 def _gradebook_and_feedback(batch, rows: list[dict]) -> None:
     from nbgrader.api import Gradebook
-    from nbgrader.converters import GenerateAssignment, GenerateFeedback
+    from nbgrader.converters import GenerateFeedback
+    from autograder.build import release_gradebook
     from sqlalchemy.exc import SAWarning
     from autograder.course import SOURCE_ONLY
 
@@ -54,10 +55,8 @@ def _gradebook_and_feedback(batch, rows: list[dict]) -> None:
     shutil.copytree(batch.solutions / lab, course / "source" / lab,
                     ignore=shutil.ignore_patterns(*SOURCE_ONLY))
     cfg = nbgrader_config(course, course / "source", course / "release", course / "gradebook.db")
-    app = GenerateAssignment(coursedir=coursedir(cfg, lab, "."), config=cfg)
-    app.log.setLevel(logging.ERROR)
-    app.force = True
-    app.start()
+    # nbgrader's own gradebook of the release (GenerateAssignment ran when it was built)
+    shutil.copyfile(release_gradebook(lab, batch.solutions), course / "gradebook.db")
     graded = [r for r in rows if r.get("notebook")]
     with Gradebook(f"sqlite:///{course / 'gradebook.db'}") as gb:
         for row in graded:
