@@ -288,15 +288,20 @@ def _execute(batch: Batch, todo: list, progress: bool):
                 bar.update(sub is not None)
                 yield sub, key, _safe(future.result, sub), flags
     else:
-        import multiprocessing
         with ProcessPoolExecutor(max_workers=batch.workers,
-                                 mp_context=multiprocessing.get_context("spawn")) as pool:
+                                 mp_context=_mp_context()) as pool:
             futures = {pool.submit(run_job, job): (sub, key, flags) for sub, key, job, flags in todo}
             for future in as_completed(futures):
                 sub, key, flags = futures[future]
                 bar.update(sub is not None)
                 yield sub, key, _safe(future.result, sub), flags
     bar.close()
+
+
+def _mp_context():
+    """fork on Linux (workers start with the grader's modules already imported), else spawn."""
+    import multiprocessing
+    return multiprocessing.get_context("fork" if sys.platform.startswith("linux") else "spawn")
 
 
 def _safe(get, sub) -> dict:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import shutil
 import statistics
+import sys
 import warnings
 from pathlib import Path
 
@@ -28,6 +29,8 @@ def _feedback_notebook(row: dict, batch) -> nbformat.NotebookNode:
         meta = trusted.nbgrader_meta(cell)
         gid = meta.get("grade_id")
         verdict = row["cells"].get(gid)
+        if cell.id in release and meta.get("locked") and not meta.get("grade"):
+            cell.outputs = []   # given code: its figures are the same for everyone (and slow to render)
         if cell.id in release and (meta.get("grade") or meta.get("locked")):
             hidden = trusted.HIDDEN_BEGIN in cell.source
             cell.source = release[cell.id].source
@@ -40,9 +43,22 @@ def _feedback_notebook(row: dict, batch) -> nbformat.NotebookNode:
     return nb
 
 
+def _feedback_for(course: str, lab: str, slugs: list[str]) -> None:
+    """nbgrader's GenerateFeedback, one student at a time (a process-pool task)."""
+    from nbgrader.converters import GenerateFeedback
+    from sqlalchemy.exc import SAWarning
+    warnings.filterwarnings("ignore", category=SAWarning)
+    course = Path(course)
+    cfg = nbgrader_config(course, course / "source", course / "release", course / "gradebook.db")
+    for slug in slugs:
+        fb = GenerateFeedback(coursedir=coursedir(cfg, lab, slug), config=cfg)
+        fb.log.setLevel(logging.ERROR)
+        fb.force = True
+        fb.start()
+
+
 def _gradebook_and_feedback(batch, rows: list[dict]) -> None:
     from nbgrader.api import Gradebook
-    from nbgrader.converters import GenerateFeedback
     from autograder.build import release_gradebook
     from sqlalchemy.exc import SAWarning
     from autograder.course import SOURCE_ONLY
@@ -69,11 +85,15 @@ def _gradebook_and_feedback(batch, rows: list[dict]) -> None:
             target.parent.mkdir(parents=True, exist_ok=True)
             nbformat.write(_feedback_notebook(row, batch), target)
         gb.db.commit()
-    if graded:
-        fb = GenerateFeedback(coursedir=coursedir(cfg, lab, "*"), config=cfg)
-        fb.log.setLevel(logging.ERROR)
-        fb.force = True
-        fb.start()
+    slugs = [r["slug"] for r in graded]
+    if len(slugs) <= 4 or batch.workers <= 1:
+        _feedback_for(str(course), lab, slugs)
+    else:   # nbconvert's HTML export is ~0.6 s a notebook: spread it over the workers
+        from concurrent.futures import ProcessPoolExecutor
+        chunks = [slugs[i::batch.workers] for i in range(batch.workers)]
+        from autograder.grade import _mp_context
+        with ProcessPoolExecutor(batch.workers, mp_context=_mp_context()) as pool:
+            list(pool.map(_feedback_for, [str(course)] * len(chunks), [lab] * len(chunks), chunks))
     target = out / "feedback"
     shutil.rmtree(target, ignore_errors=True)
     target.mkdir()

@@ -106,6 +106,7 @@ class Sandbox:
                "IPYTHONDIR": str(self.scratch / "home" / ".ipython"),
                "MPLCONFIGDIR": str(self.scratch / "home" / ".mpl"),
                "PYTHONPATH": str(self.scratch / "boot"), "PYTHONHASHSEED": "0",
+               "PYTHONDONTWRITEBYTECODE": "1",      # site-packages and labkit are read-only here
                "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "LANG": "C.UTF-8",
                "ORL_GRADING": "1", "ORL_GRADING_SEED": str(self.seed)}
         if self.data_dir:

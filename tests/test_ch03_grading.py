@@ -22,37 +22,49 @@ BLANK = REPO / "labs" / LAB / f"{LAB}.ipynb"
 # the "more data" experiment q5 runs q4).
 DOWNSTREAM = {"q1": {"q2", "q3"}, "q2": {"q3"}, "q3": set(), "q4": {"q5"}, "q6": set()}
 
-_HISTOGRAM = ("    counts, _ = np.histogram(np.asarray(actions, dtype=float), "
-              "bins=np.asarray(bin_edges, dtype=float))")
+_HISTOGRAM = ("    counts = np.stack([np.histogram(actions[states == s], bins=bin_edges)[0]\n"
+              "                       for s in range(n_states)]).astype(float)")
+_SMOOTH = "    counts = counts + smoothing"
+_TOTALS = "totals = counts.sum(axis=1, keepdims=True)"
+_NORMALISE = "return np.divide(counts, totals, out=np.zeros_like(counts), where=totals > 0)"
 _KL_BODY = ("    used = pi > 0                                                      # 0 log 0 = 0\n"
             "    if np.any(pi_beta_hat[used] == 0):                                 # acts where the log never did\n"
             "        return float(np.inf)\n"
             "    return float(np.sum(pi[used] * np.log(pi[used] / pi_beta_hat[used])))")
 _OOD = "return float(pi[~in_support(actions, bin_edges, threshold)].sum())"
 
-# (student id, TODO, cell grade_id, text in the reference, the wrong version)
+# (student id, TODO, cell grade_id, text in the reference, the wrong version); a mutant that
+# changes two places gives tuples of texts and wrong versions.
 MUTANTS = [
-    ("q1_counts_not_normalised", "q1", "q1_estimate_pi_beta",
-     "return counts / counts.sum()", "return counts.astype(float)"),
-    ("q1_peak_normalised", "q1", "q1_estimate_pi_beta",
-     "return counts / counts.sum()", "return counts / counts.max()"),
-    ("q1_density_not_mass", "q1", "q1_estimate_pi_beta",
-     "return counts / counts.sum()", "return counts / counts.sum() / np.diff(bin_edges)"),
+    ("q1_counts_not_normalised", "q1", "q1_estimate_pi_beta", _NORMALISE, "return counts"),
+    ("q1_peak_normalised", "q1", "q1_estimate_pi_beta", _TOTALS, "totals = counts.max(axis=1, keepdims=True)"),
+    ("q1_density_not_mass", "q1", "q1_estimate_pi_beta", _NORMALISE, _NORMALISE + " / np.diff(bin_edges)"),
     ("q1_assumes_even_bins", "q1", "q1_estimate_pi_beta", _HISTOGRAM,
      "    edges = np.asarray(bin_edges, dtype=float)\n"
-     "    k = ((np.asarray(actions, dtype=float) - edges[0]) // (edges[1] - edges[0])).astype(int)\n"
-     "    counts = np.bincount(np.clip(k, 0, len(edges) - 2), minlength=len(edges) - 1)"),
+     "    k = ((actions - edges[0]) // (edges[1] - edges[0])).astype(int)\n"
+     "    k = np.clip(k, 0, len(edges) - 2)\n"
+     "    counts = np.stack([np.bincount(k[states == s], minlength=len(edges) - 1)\n"
+     "                       for s in range(n_states)]).astype(float)"),
+    ("q1_ignores_smoothing", "q1", "q1_estimate_pi_beta", _SMOOTH, "    counts = counts"),
+    ("q1_smoothing_after_normalising", "q1", "q1_estimate_pi_beta", (_SMOOTH, _NORMALISE),
+     ("    counts = counts", _NORMALISE + " + smoothing")),
+    ("q1_normalised_over_all_states", "q1", "q1_estimate_pi_beta", _TOTALS, "totals = counts.sum(keepdims=True)"),
+    ("q1_normalised_over_states_axis", "q1", "q1_estimate_pi_beta", _TOTALS,
+     "totals = counts.sum(axis=0, keepdims=True)"),
+    ("q1_unvisited_state_is_nan", "q1", "q1_estimate_pi_beta", _NORMALISE, "return counts / totals"),
+    ("q1_unvisited_state_is_uniform", "q1", "q1_estimate_pi_beta", _NORMALISE,
+     "return np.where(totals > 0, counts / np.maximum(totals, 1e-300), 1.0 / counts.shape[1])"),
     ("q2_strict_threshold", "q2", "q2_in_support",
-     "estimate_pi_beta(actions, bin_edges) >= threshold", "estimate_pi_beta(actions, bin_edges) > threshold"),
+     "pi_beta_one_state(actions, bin_edges) >= threshold", "pi_beta_one_state(actions, bin_edges) > threshold"),
     ("q2_threshold_on_counts", "q2", "q2_in_support",
-     "return estimate_pi_beta(actions, bin_edges) >= threshold",
+     "return pi_beta_one_state(actions, bin_edges) >= threshold",
      "return np.histogram(actions, bins=bin_edges)[0] >= threshold"),
     ("q3_weighs_by_pi_beta", "q3", "q3_shift", _OOD,
-     "return float(estimate_pi_beta(actions, bin_edges)[~in_support(actions, bin_edges, threshold)].sum())"),
+     "return float(pi_beta_one_state(actions, bin_edges)[~in_support(actions, bin_edges, threshold)].sum())"),
     ("q3_in_support_mass", "q3", "q3_shift", _OOD,
      "return float(pi[in_support(actions, bin_edges, threshold)].sum())"),
     ("q3_ood_at_threshold", "q3", "q3_shift", _OOD,
-     "return float(pi[estimate_pi_beta(actions, bin_edges) <= threshold].sum())"),
+     "return float(pi[pi_beta_one_state(actions, bin_edges) <= threshold].sum())"),
     ("q3_kl_log_of_zero", "q3", "q3_shift", _KL_BODY,
      "    return float(np.sum(pi * np.log(pi / pi_beta_hat)))"),
     ("q3_kl_reversed", "q3", "q3_shift", _KL_BODY,
@@ -71,11 +83,13 @@ MUTANTS = [
 ]
 
 
-def mutate(grade_id: str, old: str, new: str) -> nbformat.NotebookNode:
+def mutate(grade_id: str, old, new) -> nbformat.NotebookNode:
     nb = nbformat.read(SOLUTION, as_version=4)
     cell = next(c for c in nb.cells if c.metadata.get("nbgrader", {}).get("grade_id") == grade_id)
-    assert cell.source.count(old) == 1, f"mutant text not found once in {grade_id}: {old!r}"
-    cell.source = cell.source.replace(old, new)
+    olds, news = (old, new) if isinstance(old, tuple) else ((old,), (new,))
+    for o, n in zip(olds, news, strict=True):
+        assert cell.source.count(o) == 1, f"mutant text not found once in {grade_id}: {o!r}"
+        cell.source = cell.source.replace(o, n)
     return nb
 
 
@@ -135,7 +149,10 @@ def test_a_plausible_mistake_loses_its_todo_and_nothing_independent(graded, stud
     assert lost <= allowed, f"{student} lost points of unrelated TODOs: {sorted(lost - allowed)}"
 
 
-@pytest.mark.parametrize("student", ["q3_weighs_by_pi_beta", "q3_kl_log_of_zero", "q6_wrong_letter"])
+# Per-state mistakes in TODO 1 that the one-state helper (S = 1, no smoothing) never
+# exercises cost TODO 1 only: they do not cascade into TODOs 2 and 3.
+@pytest.mark.parametrize("student", ["q1_ignores_smoothing", "q1_normalised_over_all_states",
+                                     "q3_weighs_by_pi_beta", "q3_kl_log_of_zero", "q6_wrong_letter"])
 def test_a_wrong_answer_in_an_independent_todo_loses_exactly_its_points(graded, student):
     ref, got = graded["reference"], graded[student]
     todo = student.split("_")[0]

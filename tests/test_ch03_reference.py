@@ -10,6 +10,9 @@ from conftest import load_reference
 from labkit import support
 
 LAB = "ch03_support"
+# The test: the gap at the largest dataset is not smaller than this fraction of
+# the gap at the smallest (narrow behaviour policy, 1000x more data of the same pi_beta).
+GAP_KEPT = 0.8
 
 
 @pytest.fixture(scope="module")
@@ -30,11 +33,44 @@ def test_the_log_is_a_hump_and_its_estimate_matches_the_true_pi_beta(ref):
     assert inside.min() < support.HUMP_MEAN < inside.max() < -0.2
 
 
+def test_the_estimate_is_per_state_with_documented_smoothing(ref):
+    est = ref["estimate_pi_beta"]
+    rng = np.random.default_rng(1)
+    edges = np.sort(rng.uniform(-1.0, 1.0, 11))
+    a = rng.uniform(edges[0], edges[-1], 300)
+    s = rng.integers(0, 3, 300)                              # 4 states, state 3 never visited
+    p = est(s, a, edges, 4)
+    assert p.shape == (4, 10) and np.allclose(p[:3].sum(axis=1), 1.0)
+    for k in range(3):                                       # row s: state s's own histogram
+        np.testing.assert_allclose(p[k], np.histogram(a[s == k], bins=edges)[0] / (s == k).sum())
+    assert (p[3] == 0).all(), "an unvisited state without smoothing has no evidence: a row of zeros"
+    q = est(s, a, edges, 4, smoothing=0.5)
+    assert np.allclose(q.sum(axis=1), 1.0) and (q > 0).all()
+    np.testing.assert_allclose(q[3], 0.1)                   # with smoothing an unvisited state is uniform
+    counts = np.histogram(a[s == 0], bins=edges)[0]
+    np.testing.assert_allclose(q[0], (counts + 0.5) / (counts.sum() + 5.0))
+    np.testing.assert_allclose(est(np.zeros(5, int), a[:5], edges, 1, 0.0), est(np.zeros(5, int), a[:5], edges, 1))
+    np.testing.assert_allclose(ref["pi_beta_one_state"](a, edges), np.histogram(a, bins=edges)[0] / a.size)
+
+
+def test_smoothing_makes_kl_finite_but_hides_the_support_gap(ref):
+    kls, table = ref["smoothed_kl"], ref["shift_table"]
+    assert table["greedy on the model"] == (1.0, np.inf)    # unsmoothed: the gap is visible
+    assert all(np.isfinite(v) and v > 5 for v in kls.values()), kls
+    assert kls[0.01] > kls[1.0] + 3, "the finite value is set by the smoothing constant, not by the data"
+    n, k = ref["log_actions"].size, ref["bin_edges"].size - 1
+    assert kls[1.0] == pytest.approx(np.log((n + k) / 1.0)), "the greedy bin holds only its pseudo-count"
+
+
 def test_more_data_from_the_same_pi_beta_does_not_close_the_gap(ref):
     sizes, gap, picks = ref["SIZES"], ref["narrow_gap"], ref["narrow_picks"]
-    assert sizes[0] < 50 and sizes[-1] == 100_000 and np.all(np.diff(np.log10(sizes)) == pytest.approx(0.5, abs=0.02))
+    assert sizes[0] == 100 and sizes[-1] == 100_000, sizes  # ~10^2 to ~10^5: 1000x more data
+    assert np.all(np.diff(np.log10(sizes)) == pytest.approx(0.5, abs=0.02))
+    assert gap[-1] >= GAP_KEPT * gap[0], (
+        f"the gap at n = {sizes[-1]} ({gap[-1]:.2f}) should be at least {GAP_KEPT} x the gap at "
+        f"n = {sizes[0]} ({gap[0]:.2f})")
     big = sizes >= 1000
-    assert np.all(gap[big] > 4), gap                       # the model promises far more than it delivers
+    assert np.all(gap > 4), gap                             # the model promises far more than it delivers
     assert gap[-1] > 0.8 * gap[big][0], "from 1e3 to 1e5 actions the gap does not shrink"
     assert np.all(picks[big, 0] == support.A_MAX), "the optimizer always runs to the edge of the axis"
     assert np.all(picks[big, 2] < -1.5), "where the true reward has collapsed"

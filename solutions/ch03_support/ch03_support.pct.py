@@ -19,7 +19,8 @@
 # from it, and then test the tempting escape hatch "just collect more data".
 #
 # **You will**
-# 1. estimate $\pi_\beta$ from logged actions (a normalised histogram);
+# 1. estimate $\pi_\beta(a|s)$ from logged (state, action) counts, with and without
+#    smoothing;
 # 2. mark which actions are in support (estimated $\pi_\beta \ge$ a threshold);
 # 3. measure distributional shift: the probability a policy puts on OOD actions, and
 #    its KL divergence from $\pi_\beta$;
@@ -53,14 +54,23 @@ from labkit.support import expect_mask
 # $\pi_\beta(a|s)$: the distribution of actions that actually appear in the dataset at
 # each state. The dataset $\mathcal D$ is samples from it.
 #
+# We never get to see $\pi_\beta$ itself, only the log, so we estimate it by counting:
+# split the action axis into bins, count how often each (state, action bin) pair was
+# logged, and normalise each state's counts into a distribution over the bins. A state
+# the log never visited has no counts at all, and a bin it never tried at a state gets
+# probability 0 there. **Additive (Laplace) smoothing** adds a pseudo-count to every
+# (state, bin) before normalising, so no estimate is ever exactly 0. Section 3 shows
+# what that does to a divergence from $\pi_\beta$.
+#
 # **The world of this lab.** One state and a continuous action $a \in [-1, 1]$ (the
-# lecture's action axis). The logger was cautious: it only ever acted in a hump around
-# $a = -0.6$. Each logged interaction is an action and its noisy reward. We never get
-# to see $\pi_\beta$ itself, only the log, so we estimate it: split the axis into bins
-# and count. `support.BIN_EDGES` cuts $[-1, 1]$ into 40 bins of width 0.05.
+# lecture's action axis): the $S = 1$ case of $\pi_\beta(a|s)$. The logger was
+# cautious: it only ever acted in a hump around $a = -0.6$. Each logged interaction is
+# an action and its noisy reward. `support.BIN_EDGES` cuts $[-1, 1]$ into 40 bins of
+# width 0.05.
 #
 # A toy log you can check by hand comes with it: 5 actions
-# $(0.1, 0.2, 0.6, 0.9, 1.0)$ in 4 bins $[0, 0.5), [0.5, 1), [1, 1.5), [1.5, 2]$.
+# $(0.1, 0.2, 0.6, 0.9, 1.0)$ in 4 bins $[0, 0.5), [0.5, 1), [1, 1.5), [1.5, 2]$,
+# logged at states $(0, 0, 0, 1, 1)$ of a world with 3 states (state 2 never visited).
 
 # %% nbgrader={"grade": false, "grade_id": "world", "locked": true, "schema_version": 3, "solution": false, "task": false}
 # Given: the chapter's log (2000 interactions from the narrow pi_beta) and the toy log.
@@ -68,68 +78,134 @@ log_actions, log_rewards = support.sample_log(2000, "narrow", seed=0)
 bin_edges = support.BIN_EDGES                       # (41,): 40 bins over [-1, 1]
 toy_actions = np.array([0.1, 0.2, 0.6, 0.9, 1.0])
 toy_edges = np.array([0.0, 0.5, 1.0, 1.5, 2.0])
+toy_states = np.array([0, 0, 0, 1, 1])              # 3 states; state 2 is never visited
 print(f"{log_actions.size} logged actions, from {log_actions.min():.2f} to {log_actions.max():.2f} "
       f"(mean {log_actions.mean():.2f}); the axis runs from {bin_edges[0]:g} to {bin_edges[-1]:g}")
 
 # %% [markdown]
-# ### TODO 1 — estimate $\pi_\beta$ from the log
-# Write `estimate_pi_beta`: the fraction of logged actions that fall in each bin.
-# - Bins follow `np.histogram`'s rule: bin $k$ is $[e_k, e_{k+1})$, except the last,
-#   which also holds its right edge. The edges need not be evenly spaced.
-# - Normalise so the estimate is a probability per bin: it sums to 1 (not a density,
-#   and not raw counts).
+# ### TODO 1 — estimate $\pi_\beta(a|s)$ from the log
+# Write `estimate_pi_beta`: for each state, the fraction of the actions logged at that
+# state that fall in each bin, after adding `smoothing` to every count.
+# - Count per state: row $s$ bins the actions logged at state $s$ by `np.histogram`'s
+#   rule (bin $k$ is $[e_k, e_{k+1})$, the last also holds its right edge; the edges
+#   need not be evenly spaced).
+# - Add `smoothing` to every count of every state, *then* normalise each row by its own
+#   total (per state, not over the whole log): a probability per bin, not a density.
+# - A row whose total is 0 (a state never visited, no smoothing) is a row of zeros:
+#   do not let $0 / 0$ turn into `nan`.
 
 # %% nbgrader={"grade": false, "grade_id": "q1_estimate_pi_beta", "locked": false, "schema_version": 3, "solution": true, "task": false}
-def estimate_pi_beta(actions, bin_edges):
-    """Histogram estimate of the behavior policy over action bins.
+def estimate_pi_beta(states, actions, bin_edges, n_states, smoothing=0.0):
+    """Count estimate of the behavior policy pi_beta(a|s): one row per state.
 
+    states:    (N,) int in [0, n_states), the state of each logged interaction
     actions:   (N,) float, the logged actions, all inside [bin_edges[0], bin_edges[-1]]
     bin_edges: (K+1,) float, increasing (not necessarily evenly spaced)
-    returns:   (K,) float, the fraction of logged actions in each bin (sums to 1)
+    n_states:  int S, the number of states (some may never appear in the log)
+    smoothing: float >= 0, the additive (Laplace) pseudo-count given to every (state, bin)
+    returns:   (S, K) float; row s is (counts[s] + smoothing) / its total, the estimated
+               pi_beta(.|s) as a probability per bin (each visited row sums to 1)
+
+    A state the log never visits has no evidence. With smoothing > 0 its row holds the
+    pseudo-counts alone, so it is uniform (1/K per bin). With smoothing = 0 its row is all
+    zeros (it sums to 0, not 1): no action there is in support, which is the honest
+    answer. A uniform row would claim that every action is supported at a state nobody
+    has seen, and 0/0 would give nan.
+
+    Smoothing and KL: with smoothing > 0 every bin has a positive estimate, so
+    KL(pi || pi_beta_hat) is finite for every policy pi. But a bin the log never tried at
+    state s then holds smoothing / (N_s + K * smoothing), a number set by the smoothing
+    and not by the data: the KL turns finite while the support gap is still there.
+    Smoothing hides the gap; it does not close it.
     """
     ### BEGIN SOLUTION
-    counts, _ = np.histogram(np.asarray(actions, dtype=float), bins=np.asarray(bin_edges, dtype=float))
-    return counts / counts.sum()                                       # (K,)
+    states, actions = np.asarray(states), np.asarray(actions, dtype=float)
+    counts = np.stack([np.histogram(actions[states == s], bins=bin_edges)[0]
+                       for s in range(n_states)]).astype(float)              # (S, K) logged counts
+    counts = counts + smoothing                                              # Laplace pseudo-counts
+    totals = counts.sum(axis=1, keepdims=True)                               # (S, 1) per state
+    return np.divide(counts, totals, out=np.zeros_like(counts), where=totals > 0)   # (S, K)
     ### END SOLUTION
 
 
 # %% nbgrader={"grade": true, "grade_id": "q1_visible", "locked": true, "points": 1, "schema_version": 3, "solution": false, "task": false}
 # Visible checks for TODO 1 on the toy log.
-p = estimate_pi_beta(toy_actions, toy_edges)
+# One state (S = 1): counts 2, 2, 1, 0 out of 5.
+p = estimate_pi_beta(np.zeros(5, dtype=int), toy_actions, toy_edges, 1)
 record("q1_visible/toy", p)
-expect_array(p, (4,), "estimate_pi_beta")
+expect_array(p, (1, 4), "estimate_pi_beta")
 expect_close(p.sum(), 1.0, "the estimate should sum to 1: divide the counts by the number of logged actions "
              "(a probability per bin, not a density)")
-expect_close(p, [0.4, 0.4, 0.2, 0.0], "toy log: 2 of 5 actions in [0, 0.5), 2 in [0.5, 1), and 1.0 "
+expect_close(p[0], [0.4, 0.4, 0.2, 0.0], "toy log: 2 of 5 actions in [0, 0.5), 2 in [0.5, 1), and 1.0 "
              "belongs to [1, 1.5) (a bin holds its left edge)")
-p = estimate_pi_beta(np.array([2.0, 0.25]), toy_edges)
+p = estimate_pi_beta(np.zeros(2, dtype=int), np.array([2.0, 0.25]), toy_edges, 1)
 record("q1_visible/right_edge", p)
-expect_close(p, [0.5, 0.0, 0.0, 0.5], "the last bin holds its right edge: 2.0 belongs to [1.5, 2]")
+expect_close(p, [[0.5, 0.0, 0.0, 0.5]], "the last bin holds its right edge: 2.0 belongs to [1.5, 2]")
+# Three states: state 0 logged 0.1, 0.2, 0.6; state 1 logged 0.9, 1.0; state 2 nothing.
+p = estimate_pi_beta(toy_states, toy_actions, toy_edges, 3)
+record("q1_visible/by_state", p)
+if p is not None and np.isnan(np.asarray(p, dtype=float)).any():
+    raise AssertionError("estimate_pi_beta holds nan: state 2 was never visited, so its total is 0; "
+                         "without smoothing return a row of zeros there, not 0 / 0")
+expect_array(p, (3, 4), "estimate_pi_beta")
+expect_close(p[:2].sum(axis=1), [1.0, 1.0], "each visited state's row should sum to 1: normalise each row "
+             "by its own total (per state, not over the whole log)")
+expect_close(p, [[2 / 3, 1 / 3, 0, 0], [0, 0.5, 0.5, 0], [0, 0, 0, 0]],
+             "state 0: 2 of its 3 actions in [0, 0.5), 1 in [0.5, 1); state 1: 0.9 and 1.0 fall in "
+             "[0.5, 1) and [1, 1.5); state 2 has no evidence: a row of zeros")
+# The same log with smoothing 1: counts + 1 per (state, bin), then normalise each row.
+p = estimate_pi_beta(toy_states, toy_actions, toy_edges, 3, smoothing=1.0)
+record("q1_visible/by_state_smoothed", p)
+expect_array(p, (3, 4), "estimate_pi_beta with smoothing")
+expect_close(p, [[3 / 7, 2 / 7, 1 / 7, 1 / 7], [1 / 6, 2 / 6, 2 / 6, 1 / 6], [0.25, 0.25, 0.25, 0.25]],
+             "with smoothing 1 add 1 to every count *before* normalising: state 0 has 3, 2, 1, 1 out of 7, "
+             "state 1 has 1, 2, 2, 1 out of 6, and the unvisited state 2 becomes uniform")
 print("TODO 1: visible checks passed; hidden checks run when your notebook is graded.")
 
 # %% nbgrader={"grade": true, "grade_id": "q1_hidden", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
 # Hidden checks for TODO 1 run here when your notebook is graded.
 ### BEGIN HIDDEN TESTS
 _rng, _cases = grading_rng("q1_hidden"), []
-for _K, _N, _narrow in [(8, 64, False), (40, 1000, True), (5, 7, False)]:
+for _S, _K, _N, _smoothing, _narrow in [(1, 8, 64, 0.0, False), (3, 40, 1000, 0.0, True), (4, 5, 7, 0.0, False),
+                                         (5, 12, 300, 0.5, True), (3, 6, 40, 1.0, False)]:
     _edges = np.sort(_rng.uniform(-2.0, 2.0, _K + 1))                 # uneven bins
     if _narrow:                                                        # a hump: many empty bins
         _a = np.clip(_rng.normal(_edges[_K // 3], 0.1, _N), _edges[0], _edges[-1])
     else:
         _a = _rng.uniform(_edges[0], _edges[-1], _N)
     _a[:3] = _edges[[0, 1, -1]]                                        # actions exactly on edges
-    _out = expect_array(estimate_pi_beta(_a.copy(), _edges.copy()), (_K,), "estimate_pi_beta")
+    _s = _rng.integers(0, max(_S - 1, 1), _N)                          # with S > 1 the last state is never visited
+    _out = expect_array(estimate_pi_beta(_s.copy(), _a.copy(), _edges.copy(), _S, _smoothing), (_S, _K),
+                        "estimate_pi_beta")
     record(f"q1_hidden/case{len(_cases)}", _out,
-           hint="estimate_pi_beta differs from the reference on a random log with uneven bins: count with "
-                "the bin edges you are given (np.histogram's rule) and divide by the number of actions")
-    _cases.append((_a, _edges, _out))
+           hint="estimate_pi_beta differs from the reference on a random log (several states, uneven bins, "
+                "with and without smoothing, a state never visited): count each state's actions with the "
+                "bin edges you are given (np.histogram's rule), add the smoothing to every count, then "
+                "normalise each state's row by its own total (a row of zeros if that total is 0)")
+    _cases.append((_s, _a, _edges, _S, _smoothing, _out))
 ### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
-def _ref_pi_beta(a, edges):
-    return np.histogram(a, bins=edges)[0] / len(a)
+def _ref_pi_beta(s, a, edges, S, smoothing):
+    counts = np.histogram2d(s, a, bins=[np.arange(S + 1) - 0.5, edges])[0] + smoothing   # (S, K)
+    totals = counts.sum(axis=1, keepdims=True)
+    return np.where(totals > 0, counts / np.where(totals > 0, totals, 1.0), 0.0)
 
-for _a, _edges, _out in _cases:
-    expect_close(_out, _ref_pi_beta(_a, _edges), "estimate_pi_beta differs from the reference on a random log")
+for _s, _a, _edges, _S, _smoothing, _out in _cases:
+    expect_close(_out, _ref_pi_beta(_s, _a, _edges, _S, _smoothing),
+                 "estimate_pi_beta differs from the reference on a random log")
 ### END HIDDEN TESTS
+
+# %% [markdown]
+# The chapter's world has one state, so its $\hat\pi_\beta$ is the single row of the
+# $S = 1$ estimate (given). Every later cell uses this helper, and through it your
+# `estimate_pi_beta`.
+
+# %% nbgrader={"grade": false, "grade_id": "one_state", "locked": true, "schema_version": 3, "solution": false, "task": false}
+# Given: the one-state world is the S = 1 case of estimate_pi_beta.
+def pi_beta_one_state(actions, bin_edges, smoothing=0.0):
+    """Estimated pi_beta over the action bins of a one-state log: (K,), row 0 of the S = 1 estimate."""
+    actions = np.asarray(actions, dtype=float)
+    return estimate_pi_beta(np.zeros(actions.size, dtype=int), actions, bin_edges, 1, smoothing)[0]
+
 
 # %% [markdown]
 # Your estimate of the chapter's log against the true hump (given). The bars are
@@ -138,7 +214,7 @@ for _a, _edges, _out in _cases:
 # %% nbgrader={"grade": false, "grade_id": "pi_beta_plot", "locked": true, "schema_version": 3, "solution": false, "task": false}
 # Given: the estimated behavior policy of the chapter's log.
 pi_beta_hat = None   # filled by your estimate_pi_beta below
-pi_beta_hat = estimate_pi_beta(log_actions, bin_edges)              # (40,)
+pi_beta_hat = pi_beta_one_state(log_actions, bin_edges)             # (40,)
 print(f"estimated pi_beta: sums to {pi_beta_hat.sum():.3f}; largest bin {pi_beta_hat.max():.3f}; "
       f"{int((pi_beta_hat == 0).sum())} of {pi_beta_hat.size} bins were never tried")
 fig, ax = plt.subplots(figsize=(6, 3), layout="constrained")
@@ -158,7 +234,7 @@ plt.show()
 #
 # ### TODO 2 — the support mask
 # Write `in_support`: True for the bins whose **estimated** $\pi_\beta$ (your
-# `estimate_pi_beta`) is at least `threshold`.
+# `estimate_pi_beta`, through `pi_beta_one_state`) is at least `threshold`.
 # - The threshold is a fraction of the log, not a number of actions.
 # - A bin exactly at the threshold is in support ($\ge$).
 
@@ -172,7 +248,7 @@ def in_support(actions, bin_edges, threshold):
     returns:   (K,) bool, True where the estimated pi_beta >= threshold
     """
     ### BEGIN SOLUTION
-    return estimate_pi_beta(actions, bin_edges) >= threshold           # (K,)
+    return pi_beta_one_state(actions, bin_edges) >= threshold          # (K,)
     ### END SOLUTION
 
 
@@ -224,7 +300,7 @@ inside = bin_edges[:-1][support_bins]
 print(f"{int(support_bins.sum())} of {support_bins.size} bins are in support: actions from "
       f"{inside.min():.2f} to {inside.max() + 0.05:.2f}; everything else is OOD")
 fig, ax = plt.subplots(figsize=(6, 3), layout="constrained")
-support.plot_behaviour(ax, bin_edges, estimate_pi_beta(log_actions, bin_edges), support_bins)
+support.plot_behaviour(ax, bin_edges, pi_beta_one_state(log_actions, bin_edges), support_bins)
 ax.set_title(r"In support: estimated $\pi_\beta \geq$ 1% of the log")
 plt.show()
 
@@ -244,7 +320,8 @@ plt.show()
 #   tried ($\hat\pi_\beta(k) = 0$) makes the divergence infinite. Return `np.inf` then.
 #
 # ### TODO 3 — two measures of distributional shift
-# Write `ood_mass` and `kl_to_behavior`, using your `in_support` and `estimate_pi_beta`.
+# Write `ood_mass` and `kl_to_behavior`, using your `in_support` and `pi_beta_one_state`
+# (the unsmoothed estimate: `smoothing` left at 0).
 # - The OOD mass weighs bins by the **policy's** probabilities, not the log's.
 # - Natural log; do not let `0 * log 0` turn into `nan`.
 
@@ -266,13 +343,13 @@ def kl_to_behavior(pi, actions, bin_edges):
     """KL(pi || estimated pi_beta), natural log.
 
     pi:        (K,) float, the policy's probability of each bin (sums to 1)
-    actions, bin_edges: the log, as in estimate_pi_beta
+    actions, bin_edges: the log, as in in_support
     returns:   float >= 0; np.inf if pi uses a bin the log never tried.
                Bins with pi = 0 contribute 0.
     """
     ### BEGIN SOLUTION
     pi = np.asarray(pi, dtype=float)
-    pi_beta_hat = estimate_pi_beta(actions, bin_edges)                 # (K,)
+    pi_beta_hat = pi_beta_one_state(actions, bin_edges)                # (K,)
     used = pi > 0                                                      # 0 log 0 = 0
     if np.any(pi_beta_hat[used] == 0):                                 # acts where the log never did
         return float(np.inf)
@@ -364,7 +441,7 @@ for _a, _t, _pi, _ood, _kl in _cases:
 # %% nbgrader={"grade": false, "grade_id": "shift_policies", "locked": true, "schema_version": 3, "solution": false, "task": false}
 # Given: the shift of three policies from the chapter's log.
 shift_table = None   # filled by your ood_mass and kl_to_behavior below
-_p = estimate_pi_beta(log_actions, bin_edges)
+_p = pi_beta_one_state(log_actions, bin_edges)
 _model = support.learned_model(support.BIN_CENTRES)                   # (40,) the learned reward model
 _tilted = _p * np.exp((_model - _model.max()) / 0.2)
 policies = {"behavior cloning": _p,
@@ -382,6 +459,27 @@ for name, (ood, kl) in shift_table.items():
 # try, so its KL stays finite, but it already moves some mass onto the rare right edge
 # of the hump. The greedy policy lives entirely where the log has nothing to say (OOD
 # mass 1, KL infinite): every value it relies on is a guess nobody can check.
+#
+# **Smoothing hides the gap.** Estimate the same log with Laplace smoothing and every
+# bin gets a pseudo-count, so no bin of $\hat\pi_\beta$ is 0 and the greedy policy's KL
+# becomes a finite number (given, with your `estimate_pi_beta`).
+
+# %% nbgrader={"grade": false, "grade_id": "smoothing_hides_gap", "locked": true, "schema_version": 3, "solution": false, "task": false}
+# Given: the greedy policy's KL from smoothed estimates of the same log.
+smoothed_kl = None   # filled by your estimate_pi_beta below
+_greedy = np.eye(support.N_BINS)[np.argmax(support.learned_model(support.BIN_CENTRES))]   # as above
+_used = _greedy > 0                                                    # the one bin it acts in
+smoothed_kl = {c: float(np.sum(_greedy[_used] * np.log(
+    _greedy[_used] / pi_beta_one_state(log_actions, bin_edges, smoothing=c)[_used]))) for c in (0.01, 1.0)}
+for c, kl in smoothed_kl.items():
+    print(f"greedy on the model, smoothing {c:g}: KL(pi || smoothed pi_beta) = {kl:.2f} (finite); "
+          f"the log still holds {int(np.histogram(log_actions, bins=bin_edges)[0][_used].sum())} actions in that bin")
+
+# %% [markdown]
+# The KL is finite, but which finite number depends only on the constant you picked,
+# not on the data: the log still holds no example of the action the greedy policy
+# takes. A finite KL from a smoothed $\hat\pi_\beta$ hides the support gap; it does not
+# close it. The OOD mass, measured on the unsmoothed counts, still says 1.
 #
 # ## 4. The optimizer finds the gap
 #
@@ -478,17 +576,17 @@ for _a, _r, _deg, _truth, _res in _cases:
 # ## 5. Misconception: more data fixes it
 #
 # If overestimation came from too little data, more data would cure it. Test it. Take
-# the chapter's narrow logger $\pi_\beta$ and let its log grow from about 30 to 100,000
-# interactions (log-spaced sizes; each log is the start of the next, all from the
-# *same* $\pi_\beta$). At every size fit the cubic model with your `optimizer_gap`, let
-# the optimizer pick over the whole axis and compare the promise with the truth.
+# the chapter's narrow logger $\pi_\beta$ and let its log grow 1000-fold, from 100 to
+# 100,000 interactions (log-spaced sizes; each log is the start of the next, all from
+# the *same* $\pi_\beta$). At every size fit the cubic model with your `optimizer_gap`,
+# let the optimizer pick over the whole axis and compare the promise with the truth.
 # Then repeat with a logger that tried *every* action (uniform over the axis): the same
 # sizes, the same model, wider coverage. Each size is run on 10 independent logs and the
 # table shows the medians (given).
 
 # %% nbgrader={"grade": false, "grade_id": "more_data_run", "locked": true, "schema_version": 3, "solution": false, "task": false}
 # Given: the "more data" experiment, with your optimizer_gap.
-SIZES = np.unique(np.logspace(1.5, 5, 8).round().astype(int))     # 32, 100, 316, ..., 100000
+SIZES = np.unique(np.logspace(2, 5, 7).round().astype(int))       # 100, 316, 1000, ..., 100000
 N_REPEATS = 10
 grid, truth = support.ACTION_GRID, support.true_reward(support.ACTION_GRID)
 narrow_gap = wide_gap = narrow_picks = wide_picks = None   # filled by your optimizer_gap below
@@ -526,8 +624,9 @@ _big = SIZES >= 1000
 assert np.all(narrow_gap[_big] > 3), (
     f"with 1000+ logged actions from the hump the model should still promise > 3 more than the truth "
     f"at its peak; got gaps {np.round(narrow_gap[_big], 2).tolist()}: does the optimizer search the whole grid?")
-assert narrow_gap[-1] > 0.5 * narrow_gap[SIZES == 1000][0], (
-    "from 1000 to 100000 actions of the same pi_beta the gap should not close")
+assert narrow_gap[-1] >= 0.8 * narrow_gap[0], (
+    f"from {SIZES[0]} to {SIZES[-1]} actions of the same pi_beta the gap should not close (stay >= 80% of "
+    f"where it started); got {narrow_gap[0]:.2f} -> {narrow_gap[-1]:.2f}")
 assert np.all(np.abs(wide_gap[_big]) < 0.3), (
     f"with wide coverage the promise should match the truth at the pick (|gap| < 0.3); got "
     f"{np.round(wide_gap[_big], 2).tolist()}")
@@ -614,7 +713,9 @@ assert answer_more_data == "C", (
 # %% [markdown]
 # ## What to remember
 # - The behavior policy $\pi_\beta(a|s)$ is the distribution of actions in the log; all
-#   you ever see of it is the log, so you estimate it.
+#   you ever see of it is the log, so you estimate it, state by state, from (state,
+#   action) counts. Smoothing makes every estimate positive but adds no evidence: a
+#   state or an action the log never saw stays unsupported.
 # - In support: $\pi_\beta$ meaningfully positive. OOD: $\pi_\beta \approx 0$, where the
 #   learned model is free to say anything and nothing can check it.
 # - Distributional shift is how much the learned policy wants actions $\pi_\beta$ did not
