@@ -55,3 +55,45 @@ def load_reference(lab: str = LAB) -> dict:
 @pytest.fixture(scope="session")
 def reference():
     return load_reference()
+
+
+# --- grading a lab's reference, blank lab and mutants in one batch ----------------------
+
+def mutate(lab: str, grade_id: str, old, new) -> nbformat.NotebookNode:
+    """The lab's solution with one answer cell edited; ``old``/``new`` may be tuples of edits."""
+    nb = nbformat.read(REPO / "solutions" / lab / f"{lab}.ipynb", as_version=4)
+    cell = next(c for c in nb.cells if c.metadata.get("nbgrader", {}).get("grade_id") == grade_id)
+    olds, news = (old, new) if isinstance(old, tuple) else ((old,), (new,))
+    for o, n in zip(olds, news, strict=True):
+        assert cell.source.count(o) == 1, f"mutant text not found once in {grade_id}: {o!r}"
+        cell.source = cell.source.replace(o, n)
+    return nb
+
+
+def grade_mutants(lab: str, mutants, tmp_path_factory, missing_student: bool = True) -> dict:
+    """Grade, in one grade_lab run as a TA would, the reference (nbgrader layout), the blank
+    lab (flat LMS layout), optionally a student with no notebook, and every mutant
+    (student, todo, grade_id, old, new); returns grades.csv rows by student."""
+    import csv
+    import shutil
+    from autograder.grade import grade_lab
+    subs = tmp_path_factory.mktemp("submissions")
+    (subs / "reference" / lab).mkdir(parents=True)
+    shutil.copy(REPO / "solutions" / lab / f"{lab}.ipynb", subs / "reference" / lab / f"{lab}.ipynb")
+    shutil.copy(REPO / "labs" / lab / f"{lab}.ipynb", subs / "blank.ipynb")
+    if missing_student:
+        (subs / "no_notebook").mkdir()
+    for student, _, grade_id, old, new in mutants:
+        (subs / student).mkdir()
+        nbformat.write(mutate(lab, grade_id, old, new), subs / student / f"{lab}.ipynb")
+    out = tmp_path_factory.mktemp("out")
+    grade_lab(lab, subs, out)
+    with open(out / "grades.csv", encoding="utf-8") as fh:
+        rows = {row["student_id"]: row for row in csv.DictReader(fh)}
+    print("\n" + "\n".join(f"{s:34s} {r['total']:>5} / {r['max']}  {r['status']}" for s, r in rows.items()))
+    return rows
+
+
+def cells(row) -> dict:
+    """The points of every graded cell in a grades.csv row."""
+    return {k: float(v) for k, v in row.items() if k.startswith("q") and v != ""}

@@ -3,18 +3,12 @@ plausible wrong answer loses its TODO's points (plus those of TODOs that use it)
 
 All submissions are graded in one `grade_lab` run, the way a TA would.
 """
-import csv
-import shutil
 
-import nbformat
 import pytest
 
-from autograder.grade import grade_lab
-from conftest import REPO
+from conftest import cells, grade_mutants
 
 LAB = "ch00_runaway_bandit"
-SOLUTION = REPO / "solutions" / LAB / f"{LAB}.ipynb"
-BLANK = REPO / "labs" / LAB / f"{LAB}.ipynb"
 
 # TODO -> the graded cells built on it: q2's naive policy uses q1's model, q3 scores q2's
 # action, q4 restricts q2's greedy action and scores it with q3, q5 compares them all.
@@ -62,33 +56,13 @@ MUTANTS = [
 ]
 
 
-def mutate(grade_id: str, old: str, new: str) -> nbformat.NotebookNode:
-    nb = nbformat.read(SOLUTION, as_version=4)
-    cell = next(c for c in nb.cells if c.metadata.get("nbgrader", {}).get("grade_id") == grade_id)
-    assert cell.source.count(old) == 1, f"mutant text not found once in {grade_id}: {old!r}"
-    cell.source = cell.source.replace(old, new)
-    return nb
 
 
 @pytest.fixture(scope="module")
 def graded(tmp_path_factory):
-    subs = tmp_path_factory.mktemp("submissions")
-    (subs / "reference" / LAB).mkdir(parents=True)
-    shutil.copy(SOLUTION, subs / "reference" / LAB / f"{LAB}.ipynb")
-    shutil.copy(BLANK, subs / "blank.ipynb")                 # flat LMS-style layout
-    for student, _, grade_id, old, new in MUTANTS:
-        (subs / student).mkdir()
-        nbformat.write(mutate(grade_id, old, new), subs / student / f"{LAB}.ipynb")
-    out = tmp_path_factory.mktemp("out")
-    grade_lab(LAB, subs, out)
-    with open(out / "grades.csv") as fh:
-        rows = {row["student_id"]: row for row in csv.DictReader(fh)}
-    print("\n" + "\n".join(f"{s:34s} {r['total']:>5} / {r['max']}  {r['status']}" for s, r in rows.items()))
-    return rows
+    return grade_mutants(LAB, MUTANTS, tmp_path_factory, missing_student=False)
 
 
-def cells(row):
-    return {k: float(v) for k, v in row.items() if k.startswith("q") and v != ""}
 
 
 def test_reference_scores_full_marks(graded):

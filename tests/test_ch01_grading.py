@@ -4,19 +4,13 @@ that use it), nothing of independent TODOs.
 
 All submissions are graded in one `grade_lab` run, the way a TA would.
 """
-import csv
 import json
-import shutil
 
-import nbformat
 import pytest
 
-from autograder.grade import grade_lab
-from conftest import REPO
+from conftest import cells, grade_mutants
 
 LAB = "ch01_stitching"
-SOLUTION = REPO / "solutions" / LAB / f"{LAB}.ipynb"
-BLANK = REPO / "labs" / LAB / f"{LAB}.ipynb"
 
 # TODO -> the graded cells whose values come from it (q4: the waypoints, q5: the gridworld).
 DOWNSTREAM = {"q1": {"q4", "q5"}, "q2": {"q4", "q5"}, "q3": {"q4", "q5"}, "q6": set()}
@@ -49,32 +43,13 @@ MUTANTS = [
 ]
 
 
-def mutate(grade_id: str, old: str, new: str) -> nbformat.NotebookNode:
-    nb = nbformat.read(SOLUTION, as_version=4)
-    cell = next(c for c in nb.cells if c.metadata.get("nbgrader", {}).get("grade_id") == grade_id)
-    assert cell.source.count(old) == 1, f"mutant text not found once in {grade_id}: {old!r}"
-    cell.source = cell.source.replace(old, new)
-    return nb
 
 
 @pytest.fixture(scope="module")
 def graded(tmp_path_factory):
-    subs = tmp_path_factory.mktemp("submissions")
-    (subs / "reference" / LAB).mkdir(parents=True)
-    shutil.copy(SOLUTION, subs / "reference" / LAB / f"{LAB}.ipynb")
-    shutil.copy(BLANK, subs / "blank.ipynb")                 # flat LMS-style layout
-    (subs / "no_notebook").mkdir()                           # a student who submitted nothing
-    for student, _, grade_id, old, new in MUTANTS:
-        (subs / student).mkdir()
-        nbformat.write(mutate(grade_id, old, new), subs / student / f"{LAB}.ipynb")
-    out = tmp_path_factory.mktemp("out")
-    grade_lab(LAB, subs, out)
-    with open(out / "grades.csv") as fh:
-        return {row["student_id"]: row for row in csv.DictReader(fh)}
+    return grade_mutants(LAB, MUTANTS, tmp_path_factory)
 
 
-def cells(row):
-    return {k: float(v) for k, v in row.items() if k.startswith("q") and v != ""}
 
 
 def test_every_graded_cell_is_a_column(graded):

@@ -3,18 +3,14 @@ classic wrong answer loses its TODO's points (plus those of TODOs that call it),
 
 All submissions are graded in one `grade_lab` run, the way a TA would.
 """
-import csv
 import json
-import shutil
 
 import nbformat
 import pytest
 
-from autograder.grade import grade_lab
-from conftest import LAB, REPO
+from conftest import LAB, cells, grade_mutants
+from conftest import mutate as _mutate
 
-SOLUTION = REPO / "solutions" / LAB / f"{LAB}.ipynb"
-BLANK = REPO / "labs" / LAB / f"{LAB}.ipynb"
 
 # TODO -> the TODOs whose code calls it (a wrong q1 also breaks what is built on q1).
 DOWNSTREAM = {"q1": {"q3", "q5", "q6", "q8"}, "q2": {"q3", "q5", "q6", "q8"}, "q3": {"q8"},
@@ -63,32 +59,18 @@ MUTANTS = [
 ]
 
 
+
+
 def mutate(grade_id: str, old: str, new: str) -> nbformat.NotebookNode:
-    nb = nbformat.read(SOLUTION, as_version=4)
-    cell = next(c for c in nb.cells if c.metadata.get("nbgrader", {}).get("grade_id") == grade_id)
-    assert cell.source.count(old) == 1, f"mutant text not found once in {grade_id}: {old!r}"
-    cell.source = cell.source.replace(old, new)
-    return nb
+    """The reference with one answer cell edited (used by test_grader_runs too)."""
+    return _mutate(LAB, grade_id, old, new)
 
 
 @pytest.fixture(scope="module")
 def graded(tmp_path_factory):
-    subs = tmp_path_factory.mktemp("submissions")
-    (subs / "reference" / LAB).mkdir(parents=True)
-    shutil.copy(SOLUTION, subs / "reference" / LAB / f"{LAB}.ipynb")
-    shutil.copy(BLANK, subs / "blank.ipynb")                 # flat LMS-style layout
-    (subs / "no_notebook").mkdir()                           # a student who submitted nothing
-    for student, _, grade_id, old, new in MUTANTS:
-        (subs / student).mkdir()
-        nbformat.write(mutate(grade_id, old, new), subs / student / f"{LAB}.ipynb")
-    out = tmp_path_factory.mktemp("out")
-    grade_lab(LAB, subs, out)
-    with open(out / "grades.csv") as fh:
-        return {row["student_id"]: row for row in csv.DictReader(fh)}
+    return grade_mutants(LAB, MUTANTS, tmp_path_factory)
 
 
-def cells(row):
-    return {k: float(v) for k, v in row.items() if k.startswith("q") and v != ""}
 
 
 def test_reference_scores_full_marks(graded):
