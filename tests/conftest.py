@@ -97,3 +97,26 @@ def grade_mutants(lab: str, mutants, tmp_path_factory, missing_student: bool = T
 def cells(row) -> dict:
     """The points of every graded cell in a grades.csv row."""
     return {k: float(v) for k, v in row.items() if k.startswith("q") and v != ""}
+
+
+def assert_loses_its_todo_only(graded: dict, student: str, todo: str, downstream: dict) -> None:
+    """A mistake in ``todo`` loses (at least) its hidden points, and nothing of TODOs that do
+    not build on it (``downstream[todo]``: the TODOs whose code calls it)."""
+    full = cells(graded["reference"])
+    got = cells(graded[student])
+    own = {c for c in full if c.split("_")[0] == todo}
+    lost = {c for c in full if got[c] < full[c]}
+    # Visible checks may miss a subtle mistake; the hidden ones must not.
+    must_lose = {c for c in own if not c.endswith("_visible")}
+    assert must_lose <= lost, f"{student} kept points it should lose: {sorted(must_lose - lost)}"
+    allowed = own | {c for c in full if c.split("_")[0] in downstream[todo]}
+    assert lost <= allowed, f"{student} lost points of unrelated TODOs: {sorted(lost - allowed)}"
+
+
+def assert_loses_exactly(graded: dict, student: str, todo: str) -> None:
+    """The total drops by exactly the points of ``todo``'s cells."""
+    import json
+    import pytest
+    ref, got = graded["reference"], graded[student]
+    own = sum(v for c, v in cells(ref).items() if c.split("_")[0] == todo)
+    assert own > 0 and float(ref["total"]) - float(got["total"]) == pytest.approx(own), json.dumps(got)

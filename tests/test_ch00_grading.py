@@ -6,7 +6,7 @@ All submissions are graded in one `grade_lab` run, the way a TA would.
 
 import pytest
 
-from conftest import cells, grade_mutants
+from conftest import assert_loses_exactly, assert_loses_its_todo_only, cells, grade_mutants
 
 LAB = "ch00_runaway_bandit"
 
@@ -56,13 +56,9 @@ MUTANTS = [
 ]
 
 
-
-
 @pytest.fixture(scope="module")
 def graded(tmp_path_factory):
     return grade_mutants(LAB, MUTANTS, tmp_path_factory, missing_student=False)
-
-
 
 
 def test_reference_scores_full_marks(graded):
@@ -79,23 +75,11 @@ def test_blank_lab_scores_zero_without_crashing(graded):
 
 @pytest.mark.parametrize("student,todo", [(m[0], m[1]) for m in MUTANTS])
 def test_a_plausible_mistake_loses_its_todo_and_nothing_independent(graded, student, todo):
-    full = cells(graded["reference"])
-    row = graded[student]
-    assert row["status"] == "graded", row
-    got = cells(row)
-    own = {c for c in full if c.split("_")[0] == todo}
-    lost = {c for c in full if got[c] < full[c]}
-    # Visible checks may miss a subtle mistake; the hidden ones must not.
-    must_lose = {c for c in own if not c.endswith("_visible")}
-    assert must_lose <= lost, f"{student} kept points it should lose: {sorted(must_lose - lost)}"
-    allowed = own | {c for c in full if c.split("_")[0] in DOWNSTREAM[todo]}
-    assert lost <= allowed, f"{student} lost points of unrelated TODOs: {sorted(lost - allowed)}"
+    assert_loses_its_todo_only(graded, student, todo, DOWNSTREAM)
 
 
 def test_a_wrong_letter_loses_exactly_the_question(graded):
-    ref, got = graded["reference"], graded["q6_wrong_letter"]
-    own = sum(v for c, v in cells(ref).items() if c.startswith("q6"))
-    assert own > 0 and float(ref["total"]) - float(got["total"]) == pytest.approx(own), got
+    assert_loses_exactly(graded, "q6_wrong_letter", "q6")
 
 
 def test_a_conservative_policy_that_ignores_the_support_loses_the_showdown(graded):

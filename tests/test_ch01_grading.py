@@ -4,11 +4,10 @@ that use it), nothing of independent TODOs.
 
 All submissions are graded in one `grade_lab` run, the way a TA would.
 """
-import json
 
 import pytest
 
-from conftest import cells, grade_mutants
+from conftest import assert_loses_exactly, assert_loses_its_todo_only, cells, grade_mutants
 
 LAB = "ch01_stitching"
 
@@ -43,13 +42,9 @@ MUTANTS = [
 ]
 
 
-
-
 @pytest.fixture(scope="module")
 def graded(tmp_path_factory):
     return grade_mutants(LAB, MUTANTS, tmp_path_factory)
-
-
 
 
 def test_every_graded_cell_is_a_column(graded):
@@ -77,23 +72,13 @@ def test_a_missing_notebook_is_reported_not_zeroed_silently(graded):
 @pytest.mark.parametrize("student,todo", [(m[0], m[1]) for m in MUTANTS])
 def test_a_plausible_mistake_loses_its_todo_and_nothing_independent(graded, student, todo):
     assert graded[student]["status"] == "graded", graded[student]
-    full = cells(graded["reference"])
-    got = cells(graded[student])
-    own = {c for c in full if c.split("_")[0] == todo}
-    lost = {c for c in full if got[c] < full[c]}
-    # Visible checks may miss a subtle mistake; the hidden ones must not.
-    must_lose = {c for c in own if not c.endswith("_visible")}
-    assert must_lose <= lost, f"{student} kept points it should lose: {sorted(must_lose - lost)}"
-    allowed = own | {c for c in full if c.split("_")[0] in DOWNSTREAM[todo]}
-    assert lost <= allowed, f"{student} lost points of unrelated TODOs: {sorted(lost - allowed)}"
+    assert_loses_its_todo_only(graded, student, todo, DOWNSTREAM)
 
 
 @pytest.mark.parametrize("student", ["q1_unvisited_zero", "q6_wrong_letter"])
 def test_a_wrong_answer_in_an_independent_todo_loses_exactly_its_points(graded, student):
-    ref, got = graded["reference"], graded[student]
     todo = student.split("_")[0]
-    own = sum(v for c, v in cells(ref).items() if c.split("_")[0] == todo)
-    assert float(ref["total"]) - float(got["total"]) == pytest.approx(own), json.dumps(got)
+    assert_loses_exactly(graded, student, todo)
 
 
 def test_hidden_checks_catch_what_visible_checks_miss(graded):

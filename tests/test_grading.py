@@ -3,12 +3,11 @@ classic wrong answer loses its TODO's points (plus those of TODOs that call it),
 
 All submissions are graded in one `grade_lab` run, the way a TA would.
 """
-import json
 
 import nbformat
 import pytest
 
-from conftest import LAB, cells, grade_mutants
+from conftest import LAB, assert_loses_exactly, assert_loses_its_todo_only, cells, grade_mutants
 from conftest import mutate as _mutate
 
 
@@ -59,8 +58,6 @@ MUTANTS = [
 ]
 
 
-
-
 def mutate(grade_id: str, old: str, new: str) -> nbformat.NotebookNode:
     """The reference with one answer cell edited (used by test_grader_runs too)."""
     return _mutate(LAB, grade_id, old, new)
@@ -69,8 +66,6 @@ def mutate(grade_id: str, old: str, new: str) -> nbformat.NotebookNode:
 @pytest.fixture(scope="module")
 def graded(tmp_path_factory):
     return grade_mutants(LAB, MUTANTS, tmp_path_factory)
-
-
 
 
 def test_reference_scores_full_marks(graded):
@@ -91,23 +86,13 @@ def test_a_missing_notebook_is_reported_not_zeroed_silently(graded):
 
 @pytest.mark.parametrize("student,todo", [(m[0], m[1]) for m in MUTANTS])
 def test_a_classic_mistake_loses_its_todo_and_nothing_independent(graded, student, todo):
-    full = cells(graded["reference"])
-    got = cells(graded[student])
-    own = {c for c in full if c.split("_")[0] == todo}
-    lost = {c for c in full if got[c] < full[c]}
-    # Visible checks may miss a subtle mistake; the hidden ones must not.
-    must_lose = {c for c in own if not c.endswith("_visible")}
-    assert must_lose <= lost, f"{student} kept points it should lose: {sorted(must_lose - lost)}"
-    allowed = own | {c for c in full if c.split("_")[0] in DOWNSTREAM[todo]}
-    assert lost <= allowed, f"{student} lost points of unrelated TODOs: {sorted(lost - allowed)}"
+    assert_loses_its_todo_only(graded, student, todo, DOWNSTREAM)
 
 
 @pytest.mark.parametrize("student", ["q4_max_of_mean", "q7_wrong_letter"])
 def test_a_wrong_answer_in_an_independent_todo_loses_exactly_its_points(graded, student):
-    ref, got = graded["reference"], graded[student]
     todo = student.split("_")[0]
-    own = sum(v for c, v in cells(ref).items() if c.split("_")[0] == todo)
-    assert float(ref["total"]) - float(got["total"]) == pytest.approx(own), json.dumps(got)
+    assert_loses_exactly(graded, student, todo)
 
 
 def test_hidden_checks_catch_what_visible_checks_miss(graded):
