@@ -362,7 +362,7 @@ print("TODO 3: visible checks passed; hidden checks run when your notebook is gr
 # Hidden checks for TODO 3 run here when your notebook is graded.
 ### BEGIN HIDDEN TESTS
 _rng, _cases = grading_rng("q3_hidden"), []
-for _k in range(6):
+for _k in range(7):
     _W, _H = int(_rng.integers(3, 7)), int(_rng.integers(2, 6))
     _env = CrossingGridEnv(width=_W, height=_H, goal_x=int(_rng.integers(_W)), band=(0,),
                            max_steps=int(_rng.integers(6, 20)))
@@ -372,6 +372,11 @@ for _k in range(6):
     _pol[_flip] = _rng.integers(0, 4, size=int(_flip.sum()))     # ... with some random detours
     _start = int(_rng.choice([s for s in range(_env.n_states) if s != _env.goal]))
     _max = int(_rng.integers(2, 30))
+    if _k == 6:   # every seed: a walk that only max_steps can stop (pushing against the left wall)
+        _env = CrossingGridEnv(width=4, height=3, goal_x=3, band=(0,), max_steps=50)
+        _pol = np.full(_env.n_states, LEFT)
+        _start = next(i for i, (x, y) in enumerate(_env.cells) if x == 0 and i != _env.goal)
+        _max = int(_rng.integers(2, 6))
     _res = rollout(_env, _pol.copy(), _start, _max)
     assert isinstance(_res, tuple) and len(_res) == 2, "rollout should return (path, total_reward)"
     _path = expect_path(_res[0], "path", _env.n_states)
