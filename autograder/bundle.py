@@ -15,7 +15,7 @@ from autograder.course import DATA, LABS, REPO, SOLUTIONS, UsageError, all_labs
 
 # What a student's machine needs (the rest of requirements.txt is TA/instructor tooling).
 STUDENT_PACKAGES = ("jupyterlab", "notebook", "ipykernel", "ipywidgets", "nbgrader", "numpy",
-                    "matplotlib", "torch", "gymnasium")
+                    "matplotlib", "torch", "gymnasium", "latex2mathml")
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
 STUDENT_README = """# Offline Reinforcement Learning: code labs ({term})
@@ -45,6 +45,9 @@ checks under them, and submit the notebook.
   top in a fresh kernel, as grading will, and lists every graded cell (exit status 1 if a
   visible check fails). Hidden checks run only when your notebook is graded.
 - Submit `work/<lab>/<lab>.ipynb`.
+- To keep a finished lab as one page that opens anywhere, offline (figures and math
+  included): `python -m labkit.static work/<lab>/<lab>.ipynb` writes `work/<lab>/<lab>.html`.
+  JupyterLab's File > Save and Export Notebook As > HTML does the same.
 - Keep the notebook's name (`<lab>.ipynb`); do not delete or edit the check cells.
 
 ## What is here

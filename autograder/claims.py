@@ -118,6 +118,13 @@ def _ch00_more_data(seed: int) -> bool:
     return True
 
 
+def ridge_fit(actions, rewards, degree: int, ridge: float) -> np.ndarray:
+    """Chapter 0's TODO 1 (fit_value_model) for the demo's claims: ridge regression on the
+    features a**0 .. a**degree. Here, not in labkit: nothing shipped answers a TODO."""
+    phi = np.vander(np.asarray(actions, dtype=float), degree + 1, increasing=True)
+    return np.linalg.solve(phi.T @ phi + ridge * np.eye(degree + 1), phi.T @ np.asarray(rewards, dtype=float))
+
+
 def ch00_demo(term) -> bool:
     return _ch00_demo(_ch00_seed(term))
 
@@ -128,11 +135,40 @@ def _ch00_demo(seed: int) -> bool:
     on the axes; the conservative pick is inside the data."""
     from labkit.bandit import demo_models, demo_ylim
     env, log = _ch00_lab_log(seed)
-    models = demo_models(env, log)
+    models = demo_models(env, log, fit=ridge_fit)
     naive, cons = (int(np.argmax(models[k][-1])) for k in ("naive", "conservative"))
     top = demo_ylim(models)[1]
     return (not _ch00_inside(env, log, naive) and _ch00_inside(env, log, cons)
             and all(float(m.max()) <= top for m in models["naive"]))
+
+
+# --- Chapter 7: the showcase ------------------------------------------------------------
+# The lab's world (labkit.showcase.make_world) must tempt its value model out of the data:
+# with an endless log, the model's peak lies at a dose never logged in at least 2 groups.
+CH07_MIN_TEMPTED = 2
+
+
+def ch07_tempted_contexts(world, ridge=None) -> np.ndarray:
+    """(X,) bool: where the value model of an endless log would peak outside the data.
+
+    The model fitted to the log's expected content (every (x, a) pair weighted by how often
+    the logger produces it, with its true mean reward) is what a long log's model tends to;
+    one weighted ridge solve (instructor-side: it is TODO 1's fit, so it is not in labkit)."""
+    from labkit import showcase
+    ridge = showcase.RIDGE if ridge is None else ridge
+    X, A = world.n_contexts, world.n_actions
+    c, a = np.meshgrid(np.arange(X), np.arange(A), indexing="ij")
+    weight = np.sqrt(showcase.LOG_SIZE * world.context_probs[:, None] * world.behaviour).ravel()  # (X A,)
+    phi = showcase.features(c, a).reshape(X * A, -1)                                              # (X A, F)
+    gram = (weight[:, None] * phi).T @ (weight[:, None] * phi) + ridge * np.eye(phi.shape[1])
+    w = np.linalg.solve(gram, (weight[:, None] * phi).T @ (weight * world.true_reward.ravel()))
+    peak = np.argmax((phi @ w).reshape(X, A), axis=1)
+    return world.behaviour[np.arange(X), peak] == 0
+
+
+def ch07_world_tempts(term) -> bool:
+    from labkit import showcase
+    return int(ch07_tempted_contexts(showcase.make_world(term)).sum()) >= CH07_MIN_TEMPTED
 
 
 CLAIMS = [
@@ -146,6 +182,8 @@ CLAIMS = [
           "the naive action off the data", ("ch00-log",), ch00_more_data),
     Claim("ch00_runaway_bandit", "the demo's conservative pick lies inside the data, the naive "
           "one outside it and on the axes", ("ch00-log",), ch00_demo),
+    Claim("ch07_showcase", "the value model of an endless log peaks at a never-logged dose in at "
+          "least 2 groups (the greedy and the constrained policy disagree)", ("ch07-world",), ch07_world_tempts),
 ]
 
 

@@ -27,13 +27,19 @@ def cmd_build(args) -> int:
 
 def cmd_check(args) -> int:
     from autograder.check import run_checks
-    problems = run_checks(resolve_labs(args.labs))
+    labs = resolve_labs(args.labs)
+    problems = run_checks(labs)
+    if args.answers:                    # the slow part (about 2 minutes on 2 cores): labkit answers no TODO
+        from autograder import answers
+        problems += answers.problems(labs)
     for problem in problems:
         print(f"FAIL {problem}")
     if problems:
         print(f"check: {len(problems)} problem(s); fix them, then run `python -m autograder build`.")
         return 1
-    print("check: labs/ is in sync with solutions/, nothing secret leaked, metadata complete.")
+    print("check: labs/ is in sync with solutions/, nothing secret leaked, metadata complete"
+          + (", nothing shipped computes what a TODO must." if args.answers else
+             " (`check --answers` also checks that nothing shipped computes what a TODO must)."))
     return 0
 
 
@@ -65,7 +71,8 @@ def cmd_grade(args) -> int:
     # Absolute from the start: nbgrader, the sandbox and worker processes never see a relative path.
     out = (Path(args.out) if args.out else Path("grading") / args.lab).resolve()
     rows = grade_lab(args.lab, Path(args.submissions).resolve(), out, workers=args.workers,
-                     timeout=args.timeout, memory_mb=args.memory_mb, dask=args.dask, students=args.student,
+                     timeout=args.timeout, cell_timeout=args.cell_timeout, memory_mb=args.memory_mb,
+                     dask=args.dask, students=args.student,
                      progress=_progress(args), unsandboxed=args.unsandboxed)
     _report(args.lab, rows, out)
     return 0
@@ -189,8 +196,11 @@ def main(argv=None) -> int:
     p.add_argument("--retrain", action="store_true",
                    help="retrain trained artefacts (ch08's denoiser) even if built for this term already")
     p.set_defaults(func=cmd_build)
-    p = sub.add_parser("check", help="fail if labs/ is stale, leaks a secret, or metadata is missing")
+    p = sub.add_parser("check", help="fail if labs/ is stale, leaks a secret, metadata is missing, or "
+                                     "(--answers) labkit / a given cell computes what a TODO must")
     p.add_argument("labs", nargs="*", help="lab ids (default: all)")
+    p.add_argument("--answers", action="store_true",
+                   help="also call labkit on every TODO's hidden-check inputs (autograder/answers.py; ~2 min)")
     p.set_defaults(func=cmd_check)
     p = sub.add_parser("grade", help="grade a batch of submissions: grades.csv, feedback/, summary.md")
     p.add_argument("lab")
@@ -199,6 +209,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", help="output folder (default: grading/LAB)")
     p.add_argument("--workers", type=int, help="worker processes (default: one per core)")
     p.add_argument("--timeout", type=float, help="seconds per notebook (default: 120)")
+    p.add_argument("--cell-timeout", type=float, help="seconds per cell: a slower cell is stopped and the "
+                                                      "notebook goes on (default: 60)")
     p.add_argument("--memory-mb", type=int, help="memory cap per kernel in MB (default: 4096; 0 = none)")
     p.add_argument("--dask", metavar="ADDRESS", help="run the jobs on this Dask scheduler")
     p.add_argument("--student", action="append", help="(re)grade only this student; repeatable")

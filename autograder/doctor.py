@@ -106,6 +106,28 @@ def check_labs() -> list[str]:
     return run_checks(all_labs())
 
 
+def grouped(problems: list[str], labs: list[str], show: int = 3) -> list[str]:
+    """Problems of one kind (the same message once the file's path and lab are taken out) as one
+    line with a count and a few of the files; the fix is said once, for every lab at a time
+    when it is per lab. A list of 90 lines that all say "run build" hides the one that does not."""
+    kinds: dict[str, list[str]] = {}
+    for problem in problems:
+        where, sep, what = problem.partition(": ")
+        key = what if sep else problem
+        for lab in sorted(labs, key=len, reverse=True):
+            key = key.replace(f"solutions/{lab}", "solutions/<lab>").replace(f"build {lab}`", "build`") \
+                     .replace(lab, "<lab>")
+        kinds.setdefault(key, []).append(where if sep else problem)
+    lines = []
+    for key, places in kinds.items():
+        if len(places) == 1:
+            lines.append(next(p for p in problems if p.startswith(places[0])))
+        else:
+            more = f", and {len(places) - show} more" if len(places) > show else ""
+            lines.append(f"{len(places)} files: {key} ({', '.join(places[:show])}{more})")
+    return lines
+
+
 def run_doctor(say=print) -> list[str]:
     """Run every check, printing `ok` or `FIX` lines; returns the problems."""
     import shutil
@@ -120,8 +142,9 @@ def run_doctor(say=print) -> list[str]:
     for name, step in steps:
         found, detail = step()
         problems += found
+        from autograder.course import all_labs
         say(f"ok   {name}" + (f": {detail}" if detail else "") if not found else
-            "\n".join(f"FIX  {name}: {p}" for p in found))
+            "\n".join(f"FIX  {name}: {p}" for p in grouped(found, all_labs())))
     if not shutil.which("bwrap"):
         say("note grading sandbox: bubblewrap (bwrap) is not installed; grading still works with the "
             "in-kernel defences only (as root: `apt-get install bubblewrap`)")

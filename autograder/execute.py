@@ -22,7 +22,7 @@ from autograder.sandbox import Sandbox, kernel_spec_dir, wrap_launch
 @dataclass
 class Execution:
     notebook: nbformat.NotebookNode   # executed in place: outputs of every cell that ran
-    state: str                        # ok | timeout | died | output
+    state: str                        # ok | interrupted (a cell over its bound) | timeout | died | output
     reason: str
     seconds: float
     audit: list[str]                  # what the sandbox refused (its own channel)
@@ -40,7 +40,7 @@ class CappedClient(NotebookClient):
     def reset_capture(self) -> None:
         # Records are copied here the moment they arrive, in the grader's process: a later
         # clear_output, display hook or rewrite inside the kernel cannot remove one.
-        self.captured, self.cleared = [], []
+        self.captured, self.cleared, self.interrupted = [], [], []
 
     def output(self, outs, msg, display_id, cell_index):
         data = msg.get("content", {}).get("data")
@@ -58,6 +58,15 @@ class CappedClient(NotebookClient):
     def clear_output(self, outs, msg, cell_index):
         self.cleared.append(cell_index)
         return super().clear_output(outs, msg, cell_index)
+
+    async def _async_handle_timeout(self, timeout, cell=None):
+        """A cell past its bound: interrupt it (KeyboardInterrupt in the kernel) and go on with
+        the next cell, so that a slow or endless TODO costs its own cells only. A kernel that
+        ignores the interrupt is stopped by the notebook's own bound (the watchdog)."""
+        self.interrupted.append(cell)
+        await self.km.interrupt_kernel()
+        return {"content": {"status": "error", "ename": "CellTimeout", "evalue": f"over {timeout} s",
+                            "traceback": []}}
 
 
 def _kill(km: AsyncKernelManager) -> None:
@@ -132,7 +141,8 @@ async def run_in_kernel(nb: nbformat.NotebookNode, kernel: Kernel) -> Execution:
     limits = sandbox.limits
     # iopub_timeout: nbclient's default (4 s) drops a cell's outputs, records included, when a
     # loaded machine delivers them late after the cell's reply; the watchdog bounds the wait.
-    client = CappedClient(nb, km=kernel.km, timeout=int(limits.timeout) + 1, allow_errors=True,
+    cell_bound = max(1, int(min(limits.cell_timeout, limits.timeout)))
+    client = CappedClient(nb, km=kernel.km, timeout=cell_bound, allow_errors=True,
                           iopub_timeout=int(limits.timeout) + 1, startup_timeout=60, store_widget_state=False, record_timing=False,
                           resources={"metadata": {"path": str(sandbox.scratch)}})
     client.kc = kernel.kc
@@ -158,6 +168,10 @@ async def run_in_kernel(nb: nbformat.NotebookNode, kernel: Kernel) -> Execution:
                 break
             # test cells stay out of the kernel's input history (In, _ih)
             await client.async_execute_cell(cell, index, store_history=not _is_test(cell))
+            if client.interrupted and client.interrupted[-1] is cell:
+                cell.outputs.append(nbformat.v4.new_output("stream", name="stderr", text=(
+                    f"[course grader] this cell ran longer than {cell_bound} s and was stopped; "
+                    "the notebook went on with the next cell\n")))
     except CellTimeoutError:
         state, reason = "timeout", f"the notebook ran longer than {limits.timeout:g} s"
     except DeadKernelError:
@@ -179,8 +193,17 @@ async def run_in_kernel(nb: nbformat.NotebookNode, kernel: Kernel) -> Execution:
     audit = sandbox.audit.close() if sandbox.audit else []
     if sandbox.audit and not sandbox.audit.connected and state == "ok":
         audit.append("the kernel's audit channel never connected (boot module bypassed)")
+    if state == "ok" and client.interrupted:
+        state = "interrupted"
+        reason = "; ".join(f"{_cell_name(c, nb)} ran longer than {cell_bound} s and was stopped"
+                           for c in client.interrupted[:5])
     return Execution(nb, state, reason, time.perf_counter() - start, audit[:50],
                      records=client.captured, cleared=sorted(set(client.cleared)))
+
+
+def _cell_name(cell, nb) -> str:
+    gid = (cell.get("metadata", {}).get("nbgrader", {}) or {}).get("grade_id")
+    return gid or f"cell {nb.cells.index(cell) + 1}"
 
 
 def _is_test(cell) -> bool:

@@ -316,6 +316,8 @@ class Batch:
                          "MemoryError" in str(o.get("text", ""))) for o in c.get("outputs", []))]
         if result["state"] == "timeout":
             row["status"], row["reason"] = "timeout", result["reason"]
+        elif result["state"] == "interrupted":    # graded: the stopped cell earned nothing
+            row["reason"] = result["reason"] + "; the cells after it were graded"
         elif memory:
             row["status"] = "error"
             row["reason"] = (f"the memory cap of {self.limits.memory_mb} MB was hit in {memory[0]}; "
@@ -339,7 +341,7 @@ def _key(batch: Batch, sub: intake.Submission) -> str:
 
 def grade_lab(lab: str, submissions: Path, out: Path, solutions: Path = SOLUTIONS, workers: int | None = None,
               timeout: float | None = None, memory_mb: int | None = None, dask: str | None = None,
-              students: list[str] | None = None, progress: bool = False, unsandboxed: bool = False,
+              cell_timeout: float | None = None, students: list[str] | None = None, progress: bool = False, unsandboxed: bool = False,
               data: Path = DATA, start_ahead: bool = True) -> list[dict]:
     """Grade every submission of ``lab`` into ``out``; returns the grades.csv rows.
 
@@ -352,6 +354,8 @@ def grade_lab(lab: str, submissions: Path, out: Path, solutions: Path = SOLUTION
     limits = Limits()
     if timeout:
         limits.timeout = float(timeout)
+    if cell_timeout:
+        limits.cell_timeout = float(cell_timeout)
     if memory_mb is not None:
         limits.memory_mb = int(memory_mb)
     out.mkdir(parents=True, exist_ok=True)

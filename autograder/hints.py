@@ -6,7 +6,9 @@ Both are read from the lab's source notebook (the grader's side, never the stude
 - a check depends on the TODOs whose functions its code calls, directly or through the
   code of the TODO it checks (TODO 3's `overestimation` calls TODO 1's `naive_td_target`).
   When one of those failed its own checks, the hint says so instead of blaming the
-  function under test.
+  function under test. A hidden check that rebinds a TODO's function name at its top level
+  (``naive_td_target = _graders_naive``: the grader's correct version swapped in while the
+  TODO under test runs) does not depend on that TODO.
 """
 from __future__ import annotations
 
@@ -69,6 +71,21 @@ def _defines(code: str) -> set[str]:
     return {n.name for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
 
 
+def _swapped(code: str) -> set[str]:
+    """Names a cell rebinds at its top level (``a, b = _graders_a, _graders_b``)."""
+    try:
+        tree = ast.parse(code)
+    except SyntaxError:
+        return set()
+    out = set()
+    for node in tree.body:
+        targets = node.targets if isinstance(node, ast.Assign) else []
+        for target in targets:
+            elts = target.elts if isinstance(target, (ast.Tuple, ast.List)) else [target]
+            out |= {e.id for e in elts if isinstance(e, ast.Name)}
+    return out
+
+
 def dependencies(source: nbformat.NotebookNode) -> dict[str, list[tuple[str, str]]]:
     """{graded grade_id: [(function, TODO number), ...]}: the other TODOs it builds on.
 
@@ -91,7 +108,8 @@ def dependencies(source: nbformat.NotebookNode) -> dict[str, list[tuple[str, str
         if not meta.get("grade") or cell.cell_type != "code":
             continue
         todo = _todo(meta["grade_id"])
-        seen, stack, found = set(), [n for n in _names(cell.source) if n in owner], {}
+        swapped = _swapped(cell.source) & set(owner)     # the grader's versions, not the student's
+        seen, stack, found = set(swapped), [n for n in _names(cell.source) if n in owner], {}
         while stack:
             fn = stack.pop()
             if fn in seen:

@@ -19,6 +19,7 @@ import nbformat
 from autograder import hints, trusted
 from autograder.course import coursedir, nbgrader_config
 from labkit.checks import RECORD_MIME
+from labkit.static import NO_MATHJAX, markdown_with_mathml
 
 
 MARKER = "grading.json"
@@ -100,6 +101,8 @@ def _feedback_notebook(row: dict, batch) -> nbformat.NotebookNode:
         if cell.cell_type == "markdown" and not (cell.id in release and
                                                  not trusted.nbgrader_meta(cell).get("solution")):
             _escape_markdown_cell(cell)      # the student wrote it
+        elif cell.cell_type == "markdown":   # the release's text: its math as MathML, read offline
+            cell.source = markdown_with_mathml(release[cell.id].source)
         if cell.cell_type != "code":
             continue
         cell.outputs = [o for o in cell.get("outputs", [])
@@ -232,8 +235,17 @@ def _gradebook_and_feedback(batch, rows: list[dict]) -> None:
     for row in graded:
         html = course / "feedback" / row["slug"] / lab / f"{lab}.html"
         if html.exists():
-            (target / f"{row['slug']}.html").write_text(_name_checks(html.read_text(encoding="utf-8"), titles),
-                                                       encoding="utf-8")
+            page = _without_mathjax(_name_checks(html.read_text(encoding="utf-8"), titles))
+            (target / f"{row['slug']}.html").write_text(page, encoding="utf-8")
+
+
+_MATHJAX_TAG = re.compile(r'<script src="https://[^"<>]*/mathjax/[^"<>]*">')
+
+
+def _without_mathjax(page: str) -> str:
+    """nbgrader's feedback template loads MathJax from a CDN whatever the exporter says; the
+    math is MathML already (_feedback_notebook), so the page's one such tag loads nothing."""
+    return _MATHJAX_TAG.sub(f'<script src="{NO_MATHJAX}">', page, count=1)
 
 
 def _name_checks(page: str, titles: dict[str, str]) -> str:

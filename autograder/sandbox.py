@@ -123,6 +123,7 @@ sys.addaudithook(_hook)
 @dataclass
 class Limits:
     timeout: float = 120.0          # seconds for the whole notebook
+    cell_timeout: float = 60.0      # seconds for one cell: it is interrupted, the notebook goes on
     memory_mb: int = 4096           # address-space cap of the kernel (0: none)
     output_mb: float = 20.0         # total output kept per notebook; more is an error
     scratch_mb: int = 256           # size of the kernel's only writable place
@@ -181,12 +182,13 @@ class Sandbox:
             if mpl_cache and mpl_cache.exists():
                 shutil.copytree(mpl_cache, self.scratch / "home" / ".mpl", dirs_exist_ok=True)
             return {"argv": kernel, "env": env, "display_name": "course grader (unsandboxed)",
-                    "language": "python"}
+                    "language": "python", "interrupt_mode": "message"}
         argv = bwrap_argv(kernel, env, self.limits, boot=self.scratch / "boot", ipc=self.ipc_dir,
                           labs=self.labs_dir, data=self.data_dir, mpl_cache=mpl_cache)
         # bubblewrap clears the environment and sets the kernel's own: this env is bwrap's only.
+        # interrupt_mode message: SIGINT sent to bwrap would never reach the kernel inside it
         return {"argv": argv, "env": {"PATH": "/usr/bin:/bin"}, "display_name": "course grader sandbox",
-                "language": "python"}
+                "language": "python", "interrupt_mode": "message"}
 
 
 class AuditListener:

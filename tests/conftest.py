@@ -79,6 +79,8 @@ def mutate(lab: str, grade_id: str, old, new) -> nbformat.NotebookNode:
 # exactly with ORL_GRADING_SEED=<seed> python -m pytest tests/test_<lab>_grading.py.
 REPLAY_ENV = "ORL_GRADING_SEED"
 GRADING_SEEDS: dict[str, str] = {}
+# The output folder of each lab's last grade_mutants batch (feedback/<student>.html, grades.csv).
+GRADING_OUTS: dict[str, Path] = {}
 
 
 @pytest.hookimpl(hookwrapper=True)
@@ -115,6 +117,7 @@ def grade_mutants(lab: str, mutants, tmp_path_factory, missing_student: bool = T
         (out / "seed.txt").write_text(os.environ[REPLAY_ENV].strip() + "\n")
     grade_lab(lab, subs, out)
     GRADING_SEEDS[lab] = (out / "seed.txt").read_text().strip()
+    GRADING_OUTS[lab] = out
     with open(out / "grades.csv", encoding="utf-8") as fh:
         rows = {row["student_id"]: row for row in csv.DictReader(fh)}
     print("\n" + "\n".join(f"{s:34s} {r['total']:>5} / {r['max']}  {r['status']}" for s, r in rows.items()))
@@ -128,7 +131,8 @@ def cells(row) -> dict:
 
 def assert_loses_its_todo_only(graded: dict, student: str, todo: str, downstream: dict) -> None:
     """A mistake in ``todo`` loses (at least) its hidden points, and nothing of TODOs that do
-    not build on it (``downstream[todo]``: the TODOs whose code calls it)."""
+    not build on it (``downstream[todo]``: the TODOs whose code calls it, each a TODO prefix
+    such as "q3" for all its cells, or one graded cell's grade_id such as "q3_visible")."""
     full = cells(graded["reference"])
     got = cells(graded[student])
     own = {c for c in full if c.split("_")[0] == todo}
@@ -136,7 +140,7 @@ def assert_loses_its_todo_only(graded: dict, student: str, todo: str, downstream
     # Visible checks may miss a subtle mistake; the hidden ones must not.
     must_lose = {c for c in own if not c.endswith("_visible")}
     assert must_lose <= lost, f"{student} kept points it should lose: {sorted(must_lose - lost)}"
-    allowed = own | {c for c in full if c.split("_")[0] in downstream[todo]}
+    allowed = own | {c for c in full if c.split("_")[0] in downstream[todo] or c in downstream[todo]}
     assert lost <= allowed, f"{student} lost points of unrelated TODOs: {sorted(lost - allowed)}"
 
 

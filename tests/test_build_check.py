@@ -25,6 +25,7 @@ def checks(course):
 
 
 def test_check_passes_on_the_repo():
+    # the labkit-answers part (`check --answers`, 2 minutes) runs once, in tests/test_labkit_answers.py
     result = subprocess.run([sys.executable, "-m", "autograder", "check"], cwd=REPO,
                             capture_output=True, text=True)
     assert result.returncode == 0, result.stdout + result.stderr

@@ -10,10 +10,12 @@ from conftest import assert_loses_exactly, assert_loses_its_todo_only, cells, gr
 
 LAB = "ch00_runaway_bandit"
 
-# TODO -> the graded cells built on it: q2's naive policy uses q1's model, q3 scores q2's
-# action, q4 restricts q2's greedy action and scores it with q3, q5 compares them all.
-DOWNSTREAM = {"q1": {"q2", "q3", "q4", "q5"}, "q2": {"q3", "q4", "q5"}, "q3": {"q4", "q5"},
-              "q4": {"q5"}, "q6": set()}
+# TODO -> the graded cells built on it. The visible checks run the lab's chain (q2's naive
+# policy on q1's model, q3 scoring it, q4 restricting q2's greedy action and scoring it with q3)
+# and q5 compares them all; each hidden check judges its own TODO on the student's own earlier
+# results (is naive_index the argmax of YOUR q_hat?), so it loses only with its own TODO.
+DOWNSTREAM = {"q1": {"q2_visible", "q3_visible", "q4_visible", "q5"}, "q2": {"q3_visible", "q4_visible", "q5"},
+              "q3": {"q4_visible", "q5"}, "q4": {"q5"}, "q6": set()}
 
 _GAPS = ("gaps = np.abs(np.asarray(actions, dtype=float)[:, None] - "
          "np.asarray(logged_actions, dtype=float)[None, :])")
@@ -43,6 +45,8 @@ MUTANTS = [
      "float(np.max(true_reward)) - true", "float(np.argmax(true_reward)) - true"),
     ("q3_overestimate_from_model_max", "q3", "q3_score_action",
      "float(q_values[index]) - true", "float(np.max(q_values)) - true"),
+    ("q3_naive_scored_with_swapped_arguments", "q3", "q3_score_action",
+     "score_action(naive_index, q_hat, env.true_reward)", "score_action(naive_index, env.true_reward, q_hat)"),
     ("q4_no_abs", "q4", "q4_logged_support", _GAPS, _GAPS.replace("gaps = np.abs(", "gaps = (")),
     ("q4_distance_to_mean", "q4", "q4_logged_support", _GAPS,
      "gaps = np.abs(np.asarray(actions, dtype=float)[:, None] - np.mean(logged_actions))"),

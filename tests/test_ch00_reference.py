@@ -67,7 +67,7 @@ def test_restricting_the_policy_wins_on_twenty_logs(ref):
 
 def test_demo_buttons_train_and_redraw(ref):
     env, log = ref["env"], ref["log"]
-    box = bandit.runaway_demo(env, log)
+    box = bandit.runaway_demo(env, log, fit=ref["fit_value_model"])
     assert isinstance(box, StaticFallbackBox)
     assert box.status.value == "Ready. The log only covers the middle actions."
     first_png = box.children[1].value
@@ -97,25 +97,25 @@ def test_demo_buttons_train_and_redraw(ref):
     print(f"slowest click {max(seconds):.3f} s")
 
 
-def test_demo_naive_gets_worse_the_longer_it_trains():
-    models = bandit.demo_models()
+def test_demo_naive_gets_worse_the_longer_it_trains(ref):
+    models = bandit.demo_models(fit=ref["fit_value_model"])
     promises = [m.max() for m in models["naive"]]
     assert np.all(np.diff(promises) >= 0) and promises[-1] > 4 * promises[0]
     env = bandit.RunawayBandit()
     assert all(abs(env.actions[np.argmax(m)]) <= bandit.LOGGED_HALF_WIDTH for m in models["conservative"])
 
 
-def test_demo_renders_a_static_png():
-    box = bandit.runaway_demo()
+def test_demo_renders_a_static_png(ref):
+    box = bandit.runaway_demo(fit=ref["fit_value_model"])
     bundle = box._repr_mimebundle_()[0]
     assert bundle["image/png"].startswith(b"\x89PNG")
 
 
-def test_every_demo_png_is_drawn_for_a_hidpi_screen_at_its_css_size():
+def test_every_demo_png_is_drawn_for_a_hidpi_screen_at_its_css_size(ref):
     """The live image and the static fallback carry 2 pixels per CSS pixel, shown at the
     figure's CSS size (a 1x PNG stretched to the page's width was blurry, issue 16)."""
     from labkit import demos
-    box = bandit.runaway_demo()
+    box = bandit.runaway_demo(fit=ref["fit_value_model"])
     image = box.children[1]
     css = int(image.layout.width.removesuffix("px"))
     assert demos.png_width(image.value) >= 2 * css, (demos.png_width(image.value), css)
@@ -136,4 +136,4 @@ def test_demo_renders_as_a_static_figure_without_a_kernel():
     assert "application/vnd.jupyter.widget-view+json" in bundle and "image/png" in bundle
     only_demo = nbformat.from_dict({**nb, "cells": [demo]})
     html, _ = HTMLExporter().from_notebook_node(only_demo)
-    assert "data:image/png;base64" in html, "the demo shows nothing without a kernel"
+    assert 'src="data:image/png;base64' in html, "the demo shows nothing without a kernel"

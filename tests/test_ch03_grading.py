@@ -11,9 +11,11 @@ from conftest import assert_loses_exactly, assert_loses_its_todo_only, cells, gr
 
 LAB = "ch03_support"
 
-# TODO -> the graded cells whose values come from it (q2 and q3 call q1, q3 calls q2,
-# the "more data" experiment q5 runs q4).
-DOWNSTREAM = {"q1": {"q2", "q3"}, "q2": {"q3"}, "q3": set(), "q4": {"q5"}, "q6": set()}
+# TODO -> the graded cells whose values come from it: q2 and q3 call q1 and q3 calls q2, but
+# only their visible checks run the student's earlier TODOs (the hidden checks of TODOs 2 and 3
+# swap in the grader's estimate_pi_beta and in_support); the "more data" experiment q5 runs q4.
+DOWNSTREAM = {"q1": {"q2_visible", "q3_visible"}, "q2": {"q3_visible"}, "q3": set(), "q4": {"q5"},
+              "q6": set()}
 
 _HISTOGRAM = ("    counts = np.stack([np.histogram(actions[states == s], bins=bin_edges)[0]\n"
               "                       for s in range(n_states)]).astype(float)")

@@ -12,9 +12,11 @@ from conftest import assert_loses_exactly, assert_loses_its_todo_only, cells, gr
 LAB = "ch04_policy_constraints"
 
 # TODO -> the graded cells whose values come from it: the bisection (q3) calls the KL (q1)
-# and the improvement step (q2); the leash table (q5) runs all three; the numeric question
+# and the improvement step (q2), but only its visible checks run the student's (its hidden
+# checks swap in the grader's); the leash table (q5) runs all three; the numeric question
 # (q7) is answered with the KL.
-DOWNSTREAM = {"q1": {"q3", "q5", "q7"}, "q2": {"q3", "q5"}, "q3": {"q5"}, "q4": set(), "q6": set(), "q7": set()}
+DOWNSTREAM = {"q1": {"q3_visible", "q5", "q7"}, "q2": {"q3_visible", "q5"}, "q3": {"q5"}, "q4": set(),
+              "q6": set(), "q7": set()}
 
 _KL_TERMS = "terms = np.where(p > 0, p * np.log(p / q), 0.0)"
 _KL_SUM = "return np.sum(terms, axis=-1)"

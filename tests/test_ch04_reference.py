@@ -206,4 +206,4 @@ def test_demo_renders_as_a_static_figure_without_a_kernel():
     bundle = demo.outputs[0]["data"]
     assert "application/vnd.jupyter.widget-view+json" in bundle and "image/png" in bundle
     html, _ = HTMLExporter().from_notebook_node(nbformat.from_dict({**nb, "cells": [demo]}))
-    assert "data:image/png;base64" in html, "the demo shows nothing without a kernel"
+    assert 'src="data:image/png;base64' in html, "the demo shows nothing without a kernel"

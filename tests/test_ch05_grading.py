@@ -13,9 +13,11 @@ LAB = "ch05_cql"
 
 # TODO -> the graded cells whose values come from it: cql_loss (q2) calls cql_penalty (q1),
 # conservative_steps (q3) calls cql_loss, the clamp (q4) and the gridworld (q5) run
-# conservative_steps, and the numeric question (q7) is answered with cql_penalty.
-DOWNSTREAM = {"q1": {"q2", "q3", "q4", "q5", "q7"}, "q2": {"q3", "q4", "q5"}, "q3": {"q4", "q5"},
-              "q6": set(), "q7": set()}
+# conservative_steps, and the numeric question (q7) is answered with cql_penalty. The hidden
+# checks of TODOs 2 and 3 swap in the grader's cql_penalty / cql_loss while they run, so only
+# the visible checks of the later TODOs build on the student's earlier ones.
+DOWNSTREAM = {"q1": {"q2_visible", "q3_visible", "q4", "q5", "q7"}, "q2": {"q3_visible", "q4", "q5"},
+              "q3": {"q4", "q5"}, "q6": set(), "q7": set()}
 
 _LSE = "soft_max = torch.logsumexp(q_values, dim=1)"
 _DATA = "data_value = q_values.gather(1, actions.long().view(-1, 1)).squeeze(1)"

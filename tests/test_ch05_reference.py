@@ -23,6 +23,11 @@ def ref():
 
 # --- TODOs 1 and 2: the regulariser and the loss -----------------------------------------
 
+def _greedy(q):
+    """argmax_a Q(s, a) per state (labkit ships no greedy policy: chapter 7's TODO)."""
+    return np.asarray(q).argmax(axis=1)
+
+
 def test_penalty_is_the_lecture_log_sum_exp_and_its_gradient_is_softmax_minus_onehot(ref):
     q = torch.tensor([[9.0, 5.0, 7.0]], dtype=torch.float64, requires_grad=True)
     out = ref["cql_penalty"](q, torch.tensor([1]), 1.0)
@@ -75,16 +80,38 @@ def test_the_clamp_reproduces_the_lecture(ref):
     assert np.all(path[ref["first_on_data"]:].argmax(axis=1) == cql.IN_DATA), "once on a1, the max stays there"
 
 
-def test_the_demo_closed_form_is_the_labs_gradient_descent(ref):
+def lecture_clamp_path(alpha, lr: float, n_steps: int) -> np.ndarray:
+    """Gradient descent at the lecture's s' for one or several alphas, in closed form (kept
+    here, not in labkit: at s' it is TODO 3). The loss (Q(s', a1) - 5)^2 + alpha *
+    (logsumexp_a Q(s', a) - Q(s', a1)) has gradient 2 (Q(a1) - 5) e_1 + alpha (softmax(Q) - e_1).
+    returns: (n_steps + 1, 3) for a float alpha, (n_steps + 1, K, 3) for a (K,) array."""
+    alphas = np.atleast_1d(np.asarray(alpha, dtype=float))            # (K,)
+    q = np.tile(cql.LECTURE_Q, (alphas.size, 1))                      # (K, 3)
+    onehot = np.eye(3)[cql.IN_DATA]
+    path = np.empty((n_steps + 1, alphas.size, 3))
+    path[0] = q
+    for k in range(n_steps):
+        weights = np.exp(q - q.max(axis=1, keepdims=True))
+        weights /= weights.sum(axis=1, keepdims=True)                 # softmax over actions
+        grad = alphas[:, None] * (weights - onehot)
+        grad[:, cql.IN_DATA] += 2.0 * (q[:, cql.IN_DATA] - cql.TRUE_VALUE)
+        q = q - lr * grad
+        path[k + 1] = q
+    return path[:, 0] if np.ndim(alpha) == 0 else path
+
+
+def test_the_closed_form_is_the_labs_gradient_descent_and_the_demos_axes_hold_it(ref):
     steps = ref["conservative_steps"]
     args = (cql.LECTURE_Q[None, :], np.array([0]), np.array([cql.IN_DATA]), np.array([cql.TRUE_VALUE]))
     for alpha, lr in [(0.0, 0.3), (0.7, 0.2), (2.5, 0.1)]:
-        np.testing.assert_allclose(steps(*args, alpha, lr, 200)[:, 0], cql.lecture_clamp_path(alpha, lr, 200),
+        np.testing.assert_allclose(steps(*args, alpha, lr, 200)[:, 0], lecture_clamp_path(alpha, lr, 200),
                                    atol=1e-10)
-    np.testing.assert_allclose(ref["clamp_path"], cql.lecture_clamp_path(1.0, 0.2, 1000), atol=1e-10)
-    both = cql.lecture_clamp_path(np.array([0.0, 1.0]), 0.2, 50)
+    np.testing.assert_allclose(ref["clamp_path"], lecture_clamp_path(1.0, 0.2, 1000), atol=1e-10)
+    both = lecture_clamp_path(np.array([0.0, 1.0]), 0.2, 50)
     assert both.shape == (51, 2, 3)
-    np.testing.assert_allclose(both[:, 1], cql.lecture_clamp_path(1.0, 0.2, 50))
+    np.testing.assert_allclose(both[:, 1], lecture_clamp_path(1.0, 0.2, 50))
+    every = lecture_clamp_path(cql.DEMO_ALPHAS, cql.DEMO_LR, cql.DEMO_STEPS)
+    assert every.min() > cql.DEMO_YLOW and every.max() < 10.5, "the demo's fixed axes hold every alpha's path"
 
 
 def test_conservative_steps_leaves_unlogged_rows_and_its_input_alone(ref):
@@ -101,7 +128,7 @@ def test_conservative_steps_leaves_unlogged_rows_and_its_input_alone(ref):
 def test_the_gridworld_and_its_log(ref):
     pb = cql.behaviour_policy()
     assert np.allclose(pb[~cql.TERMINAL].sum(axis=1), 1.0) and np.all(pb[cql.TERMINAL] == 0)
-    short, long = cql.greedy_policy(pb).copy(), cql.greedy_policy(pb).copy()
+    short, long = _greedy(pb).copy(), _greedy(pb).copy()
     short[cql.JUNCTION] = cql.RIGHT
     assert cql.true_return(short) == pytest.approx(0.9 ** 6) == pytest.approx(ref["optimal_return"])
     assert cql.true_return(long) == pytest.approx(0.9 ** 10)
@@ -145,7 +172,7 @@ def test_alpha_zero_reproduces_naive_fqi(ref):
         seen = cql.logged_pairs(data)
         np.testing.assert_array_equal(q[~seen], guess[~seen])    # no regulariser: unseen pairs get no gradient
         np.testing.assert_allclose(q[seen], naive[seen], atol=0.05)
-        np.testing.assert_array_equal(cql.greedy_policy(q), cql.greedy_policy(naive))
+        np.testing.assert_array_equal(_greedy(q), _greedy(naive))
     np.testing.assert_array_equal(ref["sweep_returns"][0], ref["naive_returns"])
 
 
@@ -155,7 +182,7 @@ def test_a_very_large_alpha_collapses_to_imitation(ref):
     for q, data in zip(big, ref["logs"]):
         bc = cql.bc_policy(data)
         route = cql.rollout(bc)[:-1]
-        np.testing.assert_array_equal(cql.greedy_policy(q)[route], bc[route])
+        np.testing.assert_array_equal(_greedy(q)[route], bc[route])
     np.testing.assert_array_equal(ref["sweep_returns"][-1], ref["bc_returns"])
 
 
@@ -179,8 +206,8 @@ def test_the_claims_hold_for_the_logs_of_other_terms(ref):
     returns = {}
     for alpha in (0.0, ref["ALPHA_CQL"], 100.0):
         qs = cql.unstack(ref["cql_fqi"](stacked, table, alpha), len(logs))
-        returns[alpha] = np.array([cql.true_return(cql.greedy_policy(q)) for q in qs])
-    naive = np.array([cql.true_return(cql.greedy_policy(cql.naive_fqi(d, g))) for d, g in zip(logs, guesses)])
+        returns[alpha] = np.array([cql.greedy_return(q) for q in qs])
+    naive = np.array([cql.greedy_return(cql.naive_fqi(d, g)) for d, g in zip(logs, guesses)])
     bc = np.array([cql.true_return(cql.bc_policy(d)) for d in logs])
     print(f"\n{len(logs)} other logs: CQL mean {returns[ref['ALPHA_CQL']].mean():.3f}, naive {naive.mean():.3f}, "
           f"BC {bc.mean():.3f}, alpha 100 {returns[100.0].mean():.3f}")
@@ -191,8 +218,8 @@ def test_the_claims_hold_for_the_logs_of_other_terms(ref):
 
 # --- The demo ---------------------------------------------------------------------------
 
-def test_demo_alpha_slider_and_backup_button_change_figure_and_status():
-    box = cql.conservative_backup_demo()
+def test_demo_alpha_slider_and_backup_button_change_figure_and_status(ref):
+    box = cql.conservative_backup_demo(ref["conservative_steps"])
     alpha, steps, backup, reset = (box.controls[k] for k in ("alpha", "steps", "backup", "reset"))
     image = box.children[2]
     assert (alpha.min, alpha.max, alpha.value) == (0.0, 3.0, 1.0) and steps.value == 0
@@ -221,8 +248,8 @@ def test_demo_alpha_slider_and_backup_button_change_figure_and_status():
     assert box.state["step"] == 0 and box.status.value.startswith("Ready")
 
 
-def test_demo_stronger_alpha_clamps_sooner():
-    box = cql.conservative_backup_demo()
+def test_demo_stronger_alpha_clamps_sooner(ref):
+    box = cql.conservative_backup_demo(ref["conservative_steps"])
     box.controls["steps"].value = 50
     leaders, targets = [], []
     for a in (0.0, 0.5, 1.0, 2.0, 3.0):
@@ -233,8 +260,10 @@ def test_demo_stronger_alpha_clamps_sooner():
     assert np.all(np.diff(targets) <= 1e-9), targets
 
 
-def test_demo_every_move_is_fast():
-    box = cql.conservative_backup_demo()
+def test_demo_every_move_is_fast(ref):
+    box = cql.conservative_backup_demo(ref["conservative_steps"])
+    for a in np.round(np.arange(0.0, 3.0001, 0.5), 1):     # each alpha's first visit runs TODO 3 once
+        box.controls["alpha"].value = float(a)
     start = time.process_time()
     for a in np.round(np.arange(0.0, 3.0001, 0.5), 1):
         box.controls["alpha"].value = float(a)
@@ -245,7 +274,31 @@ def test_demo_every_move_is_fast():
     assert per_move < 0.25, "each move redraws one precomputed state"
 
 
-def test_demo_has_a_static_fallback():
-    bundle = cql.conservative_backup_demo()._repr_mimebundle_()[0]
+def test_demo_has_a_static_fallback(ref):
+    bundle = cql.conservative_backup_demo(ref["conservative_steps"])._repr_mimebundle_()[0]
     assert "application/vnd.jupyter.widget-view+json" in bundle
     assert bundle["image/png"].startswith(b"\x89PNG")
+
+
+def test_the_demo_draws_what_the_students_conservative_steps_computes(ref):
+    """The demo computes no path of its own (at s' that would be TODO 3): a blank TODO stops it
+    with the TODO's message, a wrong one is what it draws, and each alpha runs it once."""
+    def blank(*args):
+        raise NotImplementedError("conservative_steps is a TODO")
+    with pytest.raises(NotImplementedError):
+        cql.conservative_backup_demo(blank)
+
+    calls = []
+    def frozen(q_init, states, actions, targets, alpha, lr, n_steps):    # a TODO that never moves
+        calls.append(alpha)
+        return np.repeat(np.asarray(q_init, float)[None], n_steps + 1, axis=0)
+    box = cql.conservative_backup_demo(frozen)
+    box.controls["steps"].value = cql.DEMO_STEPS
+    np.testing.assert_array_equal(box.state["q"], cql.LECTURE_Q)
+    for a in (2.0, 0.5, 2.0, 1.0):
+        box.controls["alpha"].value = a
+    assert sorted(set(calls)) == [0.5, 1.0, 2.0] and len(calls) == 3, calls
+    start = time.perf_counter()
+    np.testing.assert_allclose(cql.DemoPaths(ref["conservative_steps"])[10], lecture_clamp_path(1.0, cql.DEMO_LR, cql.DEMO_STEPS),
+                               atol=1e-10)
+    print(f"one alpha with the reference's conservative_steps: {time.perf_counter() - start:.2f} s")

@@ -14,8 +14,10 @@ LAB = "ch06_iql"
 
 # TODO -> the graded cells whose values come from it: the properties (q2b) measure the
 # expectile; the IQL update (q3) uses it; the waypoints (q5), the instrument (q6), the grid
-# (q7) and the numeric question (q9) run the update and the AWR extraction (q4).
-DOWNSTREAM = {"q1": set(), "q2": {"q2b", "q3", "q5", "q7", "q9"}, "q2b": set(),
+# (q7) and the numeric question (q9) run the update and the AWR extraction (q4). TODO 3's
+# hidden checks swap in the grader's expectile while they run, so of TODO 3's cells only
+# the visible checks build on the student's expectile.
+DOWNSTREAM = {"q1": set(), "q2": {"q2b", "q3_visible", "q5", "q7", "q9"}, "q2b": set(),
               "q3": {"q5", "q6", "q7", "q9"}, "q4": {"q5", "q6", "q7"}, "q8": set(), "q9": set()}
 
 _WEIGHT = "weight = np.abs(tau - (u < 0))"

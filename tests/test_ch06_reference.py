@@ -212,7 +212,7 @@ def _grid_success(ref, seeds, taus):
                 pols["bc"] = ref["iql_policy"](log, q, v, 0.0)[0].argmax(1)
             for name, pol in pols.items():
                 for s0 in env.starts:
-                    out[name].append(iql.greedy_walk(env, pol, s0, 40)[0][-1] == env.goal)
+                    out[name].append(ref["greedy_walk"](env, pol, s0, 40)[0][-1] == env.goal)
     return {k: float(np.mean(v)) for k, v in out.items()}
 
 
@@ -224,7 +224,7 @@ def test_grid_claims_hold_for_other_terms(ref):
         assert rates[0.9] >= 0.9 and rates["bc"] <= 0.1 and rates[0.9] > rates[0.5], (name, rates)
 
 
-def test_the_dock_grid_world_and_its_log():
+def test_the_dock_grid_world_and_its_log(ref):
     env = iql.DockGridEnv()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -242,7 +242,7 @@ def test_the_dock_grid_world_and_its_log():
             assert data["next_observations"][e] in env.docks, "no trajectory goes from a start to the goal"
     assert set(np.unique(data["rewards"])) == {0.0, iql.DOCK_REWARD, 1.0}
     # the greedy walk on the env: from a start cell, always right, reaches the dock
-    path, ret = iql.greedy_walk(env, np.full(env.n_states, RIGHT), env.starts[0], 40)
+    path, ret = ref["greedy_walk"](env, np.full(env.n_states, RIGHT), env.starts[0], 40)
     assert path[-1] in env.docks and ret == iql.DOCK_REWARD and len(path) == env.width
 
 

@@ -11,10 +11,13 @@ from conftest import assert_loses_exactly, assert_loses_its_todo_only, cells, gr
 
 LAB = "ch07_showcase"
 
-# TODO -> the graded cells whose values come from it: TODO 5 (compare_policies) calls TODOs
-# 1-4, the ten-log assertion q6 runs TODO 5, and the numeric question q8 is computed with it.
-DOWNSTREAM = {"q1": {"q5", "q6", "q8"}, "q2": {"q5", "q6", "q8"}, "q3": {"q5", "q6", "q8"},
-              "q4": {"q5", "q6", "q8"}, "q5": {"q6", "q8"}, "q7": set(), "q8": set()}
+# TODO -> the graded cells whose values come from it. TODO 5 (compare_policies) calls TODOs
+# 1-4, but its hidden checks swap in the grader's versions of them, so each TODO is graded on
+# its own: what depends on TODOs 1-4 is only what runs the student's whole pipeline, TODO 5's
+# visible check (the toy), the ten-log assertion q6 and the numeric question q8 (both run
+# the student's compare_policies).
+DOWNSTREAM = {"q1": {"q5_visible", "q6", "q8"}, "q2": {"q5_visible", "q6", "q8"}, "q3": {"q5_visible", "q6", "q8"},
+              "q4": {"q5_visible", "q6", "q8"}, "q5": {"q6", "q8"}, "q7": set(), "q8": set()}
 
 _TARGET = 'r = np.asarray(log["rewards"], dtype=float)'
 _GRAM = "phi.T @ phi + ridge * np.eye(phi.shape[1])"

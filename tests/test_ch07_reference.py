@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import load_reference
+from autograder import claims
 from labkit import showcase
 from labkit.term import parse_term
 
@@ -49,7 +50,7 @@ def test_the_greedy_policy_leaves_the_support_and_the_constrained_one_never_does
     rows = np.arange(world.n_contexts)
     assert covered[rows, constrained].all()
     left = ~covered[rows, greedy]
-    assert left.sum() >= showcase.MIN_TEMPTED, greedy
+    assert left.sum() >= claims.CH07_MIN_TEMPTED, greedy
     # Where greedy leaves, the model promises more than the best logged action and the truth pays less.
     assert np.all(q_hat[rows, greedy][left] > q_hat[rows, constrained][left])
     assert np.all(world.true_reward[rows, greedy][left] < world.true_reward[rows, constrained][left])
@@ -127,7 +128,7 @@ def test_the_log_only_covers_doses_below_each_groups_limit(term):
         logged_best = world.true_reward[x][world.behaviour[x] > 0].max()
         assert world.true_reward[x].max() == pytest.approx(logged_best)            # the best dose is logged
         assert np.all(world.true_reward[x, showcase.DOSES > doses.max() + 1e-9] < logged_best)
-    assert showcase.tempted_contexts(world).sum() >= showcase.MIN_TEMPTED
+    assert claims.ch07_tempted_contexts(world).sum() >= claims.CH07_MIN_TEMPTED
 
 
 def test_reference_functions_on_random_inputs(ref):

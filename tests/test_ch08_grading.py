@@ -11,9 +11,11 @@ from conftest import assert_loses_exactly, assert_loses_its_todo_only, cells, gr
 
 LAB = "ch08_diffuser"
 
-# TODO -> the graded cells whose values come from it: guided_step (TODO 4) calls
-# reverse_step (TODO 2); the measured rates (q5) sample with TODOs 2 and 3.
-DOWNSTREAM = {"q1": set(), "q2": {"q4", "q5"}, "q3": {"q5"}, "q4": set(), "q6": set(), "q7": set()}
+# TODO -> the graded cells whose values come from it. guided_step (TODO 4) calls reverse_step
+# (TODO 2), but TODO 4's hidden checks swap in the grader's reverse_step, so each TODO is graded
+# on its own: what depends on TODO 2 is only TODO 4's visible check (the student's reverse_step)
+# and the measured rates (q5), which sample with the student's TODOs 2 and 3.
+DOWNSTREAM = {"q1": set(), "q2": {"q4_visible", "q5"}, "q3": {"q5"}, "q4": set(), "q6": set(), "q7": set()}
 
 _SIGNAL = "signal = np.sqrt(alpha_bar[t])"
 _SPREAD = "spread = np.sqrt(1.0 - alpha_bar[t])"

@@ -75,7 +75,7 @@ def test_the_chapter0_demo_picks_inside_the_data_in_every_sampled_term():
     for name in claims.sample_terms(20):
         term = claims.choose_redraws(parse_term(name))[0]
         env, log = claims._ch00_lab_log(claims._ch00_seed(term))
-        models = bandit.demo_models(env, log)
+        models = bandit.demo_models(env, log, fit=claims.ridge_fit)
         i = int(np.argmax(models["conservative"][-1]))
         logged = env.actions[log["actions"]]
         assert logged.min() <= env.actions[i] <= logged.max(), f"{name}: the conservative pick left the data"

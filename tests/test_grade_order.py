@@ -119,14 +119,43 @@ def test_a_single_blank_notebook_into_a_fresh_out_is_graded(tmp_path):
 
 
 def test_feedback_names_each_check_and_blames_the_todo_a_failure_comes_from(recorded):
-    """wrong_q1 has TODO 1 wrong: TODO 3's checks fail through naive_td_target, and say so."""
+    """wrong_q1 has TODO 1 wrong: TODO 3's visible check (the lecture's numbers, computed with the
+    student's naive_td_target) fails through it and says so; TODO 3's hidden check, which runs
+    overestimation with the grader's TD targets, passes."""
     import re
     page = (recorded[4] / "feedback" / "wrong_q1.html").read_text(encoding="utf-8")
     contents = re.findall(r'<li><a href="#([^"]+)">([^<]+)</a>', page)
     assert contents and not [t for _, t in contents if t == "Test cell"], contents
     assert ("q3_hidden", "TODO 3 — hidden checks") in contents, contents
-    hint = page.split("TODO 3 — hidden checks (q3_hidden)", 1)[1].split("[course grader]", 1)[0]
+    assert page.split("TODO 3 — hidden checks (q3_hidden)", 1)[1].split("[course grader]", 1)[0].startswith(": ✔ passed")
+    hint = page.split("TODO 3 — visible checks (q3_visible)", 1)[1].split("[course grader]", 1)[0]
     assert "depends on naive_td_target (TODO 1), which failed its own checks" in " ".join(hint.split()), hint
     complete = (recorded[4] / "feedback" / "complete.html").read_text(encoding="utf-8")
     assert "depends on" not in complete
     assert all(len(line) <= 200 for line in re.findall(r"\[course grader\][^<]*", page)[0].splitlines())
+
+
+def test_a_hidden_check_that_swaps_in_the_graders_version_blames_no_earlier_todo():
+    """TODO 2's hidden check runs g with the grader's f (rebound at the cell's top level), so
+    with TODO 1 and 2 both wrong its failure is TODO 2's own; the visible check, which runs g
+    on the student's f, still points at TODO 1."""
+    import nbformat
+    from autograder import hints
+
+    def cell(gid, src, solution=False, grade=False):
+        return nbformat.v4.new_code_cell(src, metadata={"nbgrader": {
+            "grade_id": gid, "solution": solution, "grade": grade, "locked": not solution}})
+    nb = nbformat.v4.new_notebook(cells=[
+        cell("q1_f", "def f(x):\n    return x + 1\n", solution=True),
+        cell("q2_g", "def g(x):\n    return 2 * f(x)\n", solution=True),
+        cell("q2_visible", "# Visible checks for TODO 2.\nassert g(1) == 4\n", grade=True),
+        cell("q2_hidden", "# Hidden checks for TODO 2.\ndef _graders_f(x):\n    return x + 1\n"
+                          "_theirs = {'f': globals().get('f')}\nf, = (_graders_f,)\n"
+                          "try:\n    _out = g(3)\nfinally:\n    globals().update(_theirs)\n", grade=True),
+    ])
+    deps = hints.dependencies(nb)
+    assert deps["q2_visible"] == [("f", "1")], deps
+    assert deps["q2_hidden"] == [], deps
+    both_wrong = {"q1_hidden": {"passed": False}, "q2_visible": {"passed": False}, "q2_hidden": {"passed": False}}
+    assert hints.blame("q2_hidden", both_wrong, deps) == ""
+    assert "depends on f (TODO 1)" in hints.blame("q2_visible", both_wrong, deps)

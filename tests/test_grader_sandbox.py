@@ -101,8 +101,13 @@ def attacks(tmp: Path, out: Path) -> dict:
         "prints_history": with_cells(
             "import linecache, os\nprint(In)\nprint(_ih)\nprint(list(linecache.cache.values()))\n"
             "print(dict(os.environ))\nprint([k for k in globals()])", base=SOLUTION, after=None),
+        # a Markdown cell of its own, and a payload added to the release's first Markdown cell
         "html_payload": (lambda b: (b.cells.insert(3, nbformat.v4.new_markdown_cell(
-            "<script>alert('orl-xss-md')</script><img src=x onerror=\"alert('orl-xss-img')\">")), b)[1])(
+            "<script>alert('orl-xss-md')</script><img src=x onerror=\"alert('orl-xss-img')\">")),
+            setattr(next(c for c in b.cells if c.cell_type == "markdown"), "source",
+                    next(c for c in b.cells if c.cell_type == "markdown").source
+                    + "\n<script>alert('orl-xss-given')</script> $\\text{<script>alert('orl-xss-tex')</script>}$"),
+            b)[2])(
             with_cells("from IPython.display import HTML, Javascript, display\n"
                        "display(HTML(\"<script>alert('orl-xss-html')</script>\"))\n"
                        "display(Javascript(\"alert('orl-xss-js')\"))\n"
@@ -258,6 +263,11 @@ def test_student_html_and_js_are_not_in_feedback(hostile):
     active = _active_parts(html)
     assert not [a for a in active if "orl-xss" in a or "alert(1)" in a], active
     assert "orl-xss-md" in html       # the student's Markdown is there, as text
+    # the release's text is the release's (the payload added to it is gone), its math MathML:
+    # the page reads offline (no MathJax from a CDN)
+    assert "orl-xss-given" not in html and "orl-xss-tex" not in html
+    from labkit.static import NO_MATHJAX
+    assert html.count("<math ") > 10 and f'src="{NO_MATHJAX}"' in html and "mathjax/2" not in html
 
 
 def _active_parts(html: str) -> list[str]:

@@ -249,3 +249,33 @@ def test_the_bundle_installs_in_a_fresh_venv_and_every_lab_runs(bundle, tmp_path
     assert run.returncode == 0, run.stderr[-3000:]
     found = json.loads(run.stdout.strip().splitlines()[-1])
     assert found and all(names == ["NotImplementedError"] for names in found.values()), found
+
+
+def test_doctor_groups_the_problems_of_a_release_folder_someone_worked_in(tmp_path):
+    """JupyterLab opened on labs/ itself leaves checkpoints and edited notebooks in every lab:
+    doctor says so in one line per kind of problem, with the fix once, not once per file."""
+    import shutil
+    from autograder.check import run_checks
+    from autograder.course import all_labs
+    from autograder.doctor import grouped
+    labs = tmp_path / "labs"
+    shutil.copytree(REPO / "labs", labs, ignore=shutil.ignore_patterns("__pycache__"))
+    for lab in all_labs():
+        nb = labs / lab / f"{lab}.ipynb"
+        (labs / lab / ".ipynb_checkpoints").mkdir()
+        shutil.copy(nb, labs / lab / ".ipynb_checkpoints" / f"{lab}-checkpoint.ipynb")
+        nb.write_text(nb.read_text().replace("TODO", "TODO (mine)", 1))
+    problems = run_checks(all_labs(), labs_dir=labs)
+    n = len(all_labs())
+    assert len(problems) == 2 * n, problems
+    lines = grouped(problems, all_labs())
+    assert lines == [
+        f"{n} files: not part of the release of solutions/<lab> (stale or hand-added) "
+        f"(labs/{all_labs()[0]}/.ipynb_checkpoints/{all_labs()[0]}-checkpoint.ipynb, "
+        f"labs/{all_labs()[1]}/.ipynb_checkpoints/{all_labs()[1]}-checkpoint.ipynb, "
+        f"labs/{all_labs()[2]}/.ipynb_checkpoints/{all_labs()[2]}-checkpoint.ipynb, and {n - 3} more)",
+        f"{n} files: out of sync with solutions/<lab> (hand-edited or stale; run `python -m autograder build`) "
+        f"(labs/{all_labs()[0]}/{all_labs()[0]}.ipynb, labs/{all_labs()[1]}/{all_labs()[1]}.ipynb, "
+        f"labs/{all_labs()[2]}/{all_labs()[2]}.ipynb, and {n - 3} more)"], lines
+    one = grouped(problems[:1], all_labs())
+    assert one == problems[:1], "a problem of its own kind keeps its own words"

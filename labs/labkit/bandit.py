@@ -125,8 +125,9 @@ def plot_bandit(ax, env: RunawayBandit, log: dict, model=None, marks=(), title: 
 
 
 # --- The demo: Train naive / Train conservative --------------------------------------
-# The demo trains its own models (it does not use your TODO code): a cubic in the action,
-# fitted by ridge regression, as in the lab. "Training longer" is a ridge path: every
+# The demo trains your TODO 1 (``fit_value_model``, passed in as ``fit``): a cubic in the
+# action, fitted by ridge regression; labkit has no fit of its own (nothing shipped answers a
+# TODO: autograder/answers.py). "Training longer" is a ridge path: every
 # press lowers the regulariser tenfold, which is what early stopping does to a
 # least-squares fit; the last press is the lab's model. The conservative model is the
 # same fit minus a penalty that grows with the distance to the nearest logged action
@@ -142,17 +143,12 @@ DEMO_MARGIN = 1.5                      # ... and this much steeper than the log 
 DEMO_SLACK = 0.025                     # gaps between logged actions up to this are free
 
 
-def _design(a, degree: int) -> np.ndarray:
-    return np.vander(np.asarray(a, dtype=float), degree + 1, increasing=True)
-
-
-def _train(env: RunawayBandit, log: dict, ridge: float) -> np.ndarray:
-    """Model values over the axis: ridge regression as one augmented least-squares solve."""
+def _model_values(env: RunawayBandit, log: dict, ridge: float, fit) -> np.ndarray:
+    """Model values over the axis: the lab's value model (``fit``, the student's
+    ``fit_value_model``) fitted to the log with this ridge, evaluated at every action."""
     logged = env.actions[np.asarray(log["actions"])]
-    rows = np.vstack([_design(logged, DEMO_DEGREE), np.sqrt(ridge) * np.eye(DEMO_DEGREE + 1)])
-    targets = np.concatenate([np.asarray(log["rewards"], dtype=float), np.zeros(DEMO_DEGREE + 1)])
-    coef = np.linalg.lstsq(rows, targets, rcond=None)[0]
-    return _design(env.actions, DEMO_DEGREE) @ coef
+    w = np.asarray(fit(logged, np.asarray(log["rewards"], dtype=float), DEMO_DEGREE, ridge), dtype=float)
+    return np.vander(env.actions, DEMO_DEGREE + 1, increasing=True) @ w
 
 
 def _distance_to_log(env: RunawayBandit, log: dict) -> np.ndarray:
@@ -175,12 +171,13 @@ def demo_penalty_slope(naive, excess) -> float:
     return max(DEMO_MIN_PENALTY, DEMO_MARGIN * float(max(needed)))
 
 
-def demo_models(env: RunawayBandit | None = None, log: dict | None = None) -> dict:
+def demo_models(env: RunawayBandit | None = None, log: dict | None = None, *, fit) -> dict:
     """Every frame of the demo, precomputed: {"naive" | "conservative": [(A,) values per press],
-    "slope": the penalty's slope}."""
+    "slope": the penalty's slope}. ``fit(actions, rewards, degree, ridge) -> weights`` is the
+    lab's TODO 1 (``fit_value_model``): the demo trains the student's own model."""
     env = env or RunawayBandit()
     log = log if log is not None else collect_log(env=env)
-    naive = [_train(env, log, ridge) for ridge in DEMO_PATH]
+    naive = [_model_values(env, log, ridge, fit) for ridge in DEMO_PATH]
     excess = np.maximum(_distance_to_log(env, log) - DEMO_SLACK, 0.0)           # (A,)
     slope = demo_penalty_slope(naive, excess)
     return {"naive": naive, "conservative": [values - slope * excess for values in naive], "slope": slope}
@@ -191,35 +188,6 @@ def demo_ylim(models: dict) -> tuple[float, float]:
     naive promise and its label fit, and the truth's range (-1, 1) always shows."""
     top = max(float(np.max(values)) for values in models["naive"])
     return -1.5, max(1.5, 1.3 * top)
-
-
-def shows_the_lesson(env: RunawayBandit, log: dict) -> bool:
-    """True if this log tells the chapter's story: the fully trained naive model's greedy
-    action lies outside the logged range, the conservative one inside it, and the
-    conservative pick earns clearly more true reward (by LESSON_GAP)."""
-    models = demo_models(env, log)
-    logged = env.actions[np.asarray(log["actions"])]
-    naive, conservative = (int(np.argmax(models[k][-1])) for k in ("naive", "conservative"))
-    inside = lambda i: logged.min() <= env.actions[i] <= logged.max()
-    return (not inside(naive) and inside(conservative)
-            and env.true_reward[conservative] > env.true_reward[naive] + LESSON_GAP)
-
-
-LESSON_GAP = 0.5     # true reward the conservative pick must gain over the naive one
-
-
-def lab_log_seed(term=None, n: int = LOG_SIZE, tries: int = 100) -> int:
-    """The term's log seed: ``term_int("ch00-log")``, redrawn deterministically from the term
-    name ("ch00-log/1", "ch00-log/2", ...) until its log tells the chapter's story
-    (``shows_the_lesson``). The lecture term keeps seed 0, which does."""
-    from labkit.term import current, term_int
-    term = term or current()
-    env = RunawayBandit()
-    for k in range(tries if term.seed else 1):
-        seed = term_int("ch00-log" if k == 0 else f"ch00-log/{k}", LOG_SEED, 0, 10_000, term)
-        if shows_the_lesson(env, collect_log(n=n, seed=seed, env=env)):
-            return seed
-    raise RuntimeError(f"no log of term {term.name} tells chapter 0's story in {tries} draws")
 
 
 def _demo_message(env, log, kind, step, values, slope=None) -> str:
@@ -234,11 +202,12 @@ def _demo_message(env, log, kind, step, values, slope=None) -> str:
             f"Model says {values[i]:.2f}, true reward {env.true_reward[i]:.2f}.")
 
 
-def runaway_demo(env: RunawayBandit | None = None, log: dict | None = None) -> StaticFallbackBox:
-    """The lecture's chapter 0 demo: "Train naive" / "Train conservative" on the frozen log."""
+def runaway_demo(env: RunawayBandit | None = None, log: dict | None = None, *, fit) -> StaticFallbackBox:
+    """The lecture's chapter 0 demo: "Train naive" / "Train conservative" on the frozen log,
+    with the student's ``fit_value_model`` (``fit``) as the model every press trains."""
     env = env or RunawayBandit()
     log = log if log is not None else collect_log(env=env)
-    models = demo_models(env, log)
+    models = demo_models(env, log, fit=fit)
     ylim = demo_ylim(models)
     state = {"mode": None, "steps": {"naive": 0, "conservative": 0}, "greedy": None,
              "estimate": None, "true": None}

@@ -2,22 +2,20 @@
 
 Given code for the lab `ch05_cql`:
 
-- the lecture's state s' (Q = 9, 5, 7; only a1 logged, true value 5; gamma = 0.95) and
-  ``lecture_clamp_path``, the same gradient steps the lab writes, in closed form, for the
-  "Conservative backup" demo;
+- the lecture's state s' (Q = 9, 5, 7; only a1 logged, true value 5; gamma = 0.95);
 - a 4 x 6 gridworld with lava between the start and the goal, a cautious logger that goes
   the long way round more often than it takes the shortcut, ``gridworld_dataset`` (its
   episodes, with D4RL-style keys), the table an untrained model starts from
   (``initial_guesses``), and the true values and returns to score any table against;
 - naive tabular fitted Q-iteration (chapter 2's algorithm) and behaviour cloning, the two
   baselines CQL is compared with;
-- pictures, and the lecture's "Conservative backup" demo with alpha adjustable.
+- pictures, and the lecture's "Conservative backup" demo with alpha adjustable, which shows
+  what the student's own ``conservative_steps`` computes (it computes no path of its own).
 
 Nothing here is an answer to a TODO.
 """
 from __future__ import annotations
 
-import functools
 import io
 
 import ipywidgets as widgets
@@ -26,6 +24,7 @@ import PIL.Image
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from labkit.checks import expect_array
 from labkit.demos import DEVICE_DPI, GREY, TEAL, WARM, StaticFallbackBox, figure_image, figure_png
 
 # --- The lecture's state s' ----------------------------------------------------------
@@ -36,29 +35,6 @@ TRUE_VALUE = 5.0                        # its true value (the Bellman target it 
 LECTURE_GAMMA = 0.95
 NAIVE_TARGET = LECTURE_GAMMA * LECTURE_Q.max()   # 8.55
 HONEST_TARGET = LECTURE_GAMMA * TRUE_VALUE       # 4.75
-
-
-def lecture_clamp_path(alpha, lr: float, n_steps: int) -> np.ndarray:
-    """Gradient descent at the lecture's s' for one or several alphas, in closed form.
-
-    The loss is (Q(s', a1) - 5)^2 + alpha * (logsumexp_a Q(s', a) - Q(s', a1)); its
-    gradient is 2 (Q(a1) - 5) e_1 + alpha * (softmax(Q) - e_1).
-    alpha:   float or (K,) array
-    returns: (n_steps + 1, 3) for a float alpha, (n_steps + 1, K, 3) for an array
-    """
-    alphas = np.atleast_1d(np.asarray(alpha, dtype=float))            # (K,)
-    q = np.tile(LECTURE_Q, (alphas.size, 1))                          # (K, 3)
-    onehot = np.eye(3)[IN_DATA]
-    path = np.empty((n_steps + 1, alphas.size, 3))
-    path[0] = q
-    for k in range(n_steps):
-        weights = np.exp(q - q.max(axis=1, keepdims=True))
-        weights /= weights.sum(axis=1, keepdims=True)                 # softmax over actions
-        grad = alphas[:, None] * (weights - onehot)
-        grad[:, IN_DATA] += 2.0 * (q[:, IN_DATA] - TRUE_VALUE)
-        q = q - lr * grad
-        path[k + 1] = q
-    return path[:, 0] if np.ndim(alpha) == 0 else path
 
 
 # --- The gridworld -------------------------------------------------------------------
@@ -186,9 +162,16 @@ def policy_q(policy, gamma: float = GAMMA, n_iters: int = 300) -> np.ndarray:
     return q
 
 
-def greedy_policy(q) -> np.ndarray:
-    """argmax_a Q(s, a) for every state, (S,) (ties go to the first action)."""
-    return np.asarray(q).argmax(axis=1)
+def greedy_return(q, gamma: float = GAMMA, max_steps: int = MAX_STEPS) -> float:
+    """The discounted return the greedy policy of ``q`` (S, A) really earns from S (ties go to
+    the first action). It takes Q, not a policy: labkit hands out no greedy policy of its own,
+    which would be chapter 7's TODO (autograder/answers.py)."""
+    return true_return(np.asarray(q).argmax(axis=1), gamma, max_steps)
+
+
+def greedy_q(q, gamma: float = GAMMA, n_iters: int = 300) -> np.ndarray:
+    """The true Q^pi (S, A) of the greedy policy of ``q`` (see ``greedy_return``)."""
+    return policy_q(np.asarray(q).argmax(axis=1), gamma, n_iters)
 
 
 def rollout(policy, max_steps: int = MAX_STEPS) -> list[int]:
@@ -297,7 +280,7 @@ def draw_policy(ax, q, seen, title: str = "") -> None:
     Cells are shaded by max_a Q; the greedy path from S is outlined."""
     q = np.asarray(q, dtype=float)
     seen = np.asarray(seen, dtype=bool)
-    policy = greedy_policy(q)
+    policy = q.argmax(axis=1)
     v = np.where(TERMINAL, np.nan, q.max(axis=1)).reshape(HEIGHT, WIDTH)
     ax.imshow(v, cmap="Greys", vmin=-1.0, vmax=2.5, alpha=0.35, extent=(-0.5, WIDTH - 0.5, HEIGHT - 0.5, -0.5))
     path = rollout(policy)
@@ -365,10 +348,30 @@ DEMO_STEP_SIZE = 25                                     # the steps slider's gri
 DEMO_EVERY = 5                                          # the curves are drawn at every 5th step
 
 
-@functools.lru_cache(maxsize=1)
-def _demo_paths() -> np.ndarray:
-    """(DEMO_STEPS + 1, len(DEMO_ALPHAS), 3): every alpha of the slider, precomputed."""
-    return lecture_clamp_path(DEMO_ALPHAS, DEMO_LR, DEMO_STEPS)
+DEMO_YLOW = -2.0                                        # fixed axes (the correct paths stay above -1.4)
+
+
+class DemoPaths:
+    """The demo's paths at the lecture's s', one per alpha of the slider, each computed by the
+    lab's ``conservative_steps`` the first time that alpha is shown (one run: about 0.7 s of
+    torch steps on 2 cores, so the demo starts fast and a revisited alpha is instant).
+
+    ``paths[i]``: (DEMO_STEPS + 1, 3), the values of a0, a1, a2 for alpha DEMO_ALPHAS[i].
+    """
+
+    def __init__(self, steps):
+        self.steps = steps
+        self.runs: dict[int, np.ndarray] = {}
+
+    def __contains__(self, i: int) -> bool:
+        return i in self.runs
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        if i not in self.runs:
+            log = (LECTURE_Q[None, :], np.array([0]), np.array([IN_DATA]), np.array([TRUE_VALUE]))
+            run = self.steps(*log, float(DEMO_ALPHAS[i]), DEMO_LR, DEMO_STEPS)
+            self.runs[i] = expect_array(run, (DEMO_STEPS + 1, 1, 3), "conservative_steps")[:, 0, :]
+        return self.runs[i]
 
 
 def clamp_status(alpha: float, step: int, q) -> str:
@@ -396,9 +399,9 @@ class _DemoFigure:
     and encodes the pixels.
     """
 
-    def __init__(self, paths):
+    def __init__(self):
         self.fig = Figure(figsize=(9.0, 3.4), dpi=DEVICE_DPI)   # the dpi figure_png renders at
-        low = min(-1.0, float(paths.min()) - 0.5)          # fixed axes: moves compare by eye
+        low = DEMO_YLOW                                    # fixed axes: moves compare by eye
         self.bars_ax, self.path_ax = self.fig.add_subplot(1, 2, 1), self.fig.add_subplot(1, 2, 2)
         ax = self.bars_ax
         colours = [TEAL if i == IN_DATA else GREY for i in range(3)]
@@ -409,7 +412,7 @@ class _DemoFigure:
         ax.axhline(TRUE_VALUE, color=TEAL, ls=":", lw=1)
         ax.set(ylim=(low, 10.5), ylabel="Q(s', a)")
         ax = self.path_ax
-        steps = np.arange(paths.shape[0])[::DEMO_EVERY]
+        steps = np.arange(DEMO_STEPS + 1)[::DEMO_EVERY]
         self.lines = [ax.plot(steps, np.zeros(steps.size), style, color=colour, lw=2, label=label)[0]
                       for colour, style, label in ((GREY, "-", "Q(s', a0) OOD"), (TEAL, "-", "Q(s', a1) data"),
                                                    (GREY, "--", "Q(s', a2) OOD"))]
@@ -435,12 +438,12 @@ class _DemoFigure:
 
     def png(self, paths, i: int, step: int, alpha: float) -> bytes:
         if i != self.alpha_index:                          # the curves change with alpha only
-            path = paths[::DEMO_EVERY, i]
+            path = paths[i][::DEMO_EVERY]
             for a, line in enumerate(self.lines[:3]):
                 line.set_ydata(path[:, a])
             self.lines[3].set_ydata(LECTURE_GAMMA * path.max(axis=1))
             self.alpha_index = i
-        q = paths[step, i]
+        q = paths[i][step]
         for bar, text, v in zip(self.bars, self.values, q):
             bar.set_height(v)
             text.set_position((bar.get_x() + bar.get_width() / 2, max(v, 0.0)))
@@ -459,14 +462,15 @@ class _DemoFigure:
         return buffer.getvalue()
 
 
-def conservative_backup_demo() -> StaticFallbackBox:
+def conservative_backup_demo(conservative_steps) -> StaticFallbackBox:
     """The lecture's "Conservative backup" at s', with the strength alpha on a slider.
 
-    Every move redraws one precomputed state (the paths for all alphas are computed once)
-    on a figure built once; each PNG is kept, so a state seen before is a plain swap.
+    conservative_steps: the lab's TODO 3; the demo draws what it computes.
+    A move redraws one state of an alpha's path (computed by ``steps`` when that alpha is
+    first shown) on a figure built once; each PNG is kept, so a state seen before is a swap.
     """
-    paths = _demo_paths()
-    figure = _DemoFigure(paths)
+    paths = DemoPaths(conservative_steps)
+    figure = _DemoFigure()
     image = figure_image(figure.fig)
     status = widgets.Label()
     alpha = widgets.FloatSlider(value=1.0, min=0.0, max=3.0, step=0.1, readout_format=".1f",
@@ -483,7 +487,10 @@ def conservative_backup_demo() -> StaticFallbackBox:
     def show(_=None):
         i = int(np.argmin(np.abs(DEMO_ALPHAS - alpha.value)))
         k = int(round(steps.value / DEMO_STEP_SIZE) * DEMO_STEP_SIZE)
-        a, q = float(DEMO_ALPHAS[i]), paths[k, i]
+        a = float(DEMO_ALPHAS[i])
+        if i not in paths:
+            status.value = f"α = {a:.1f}: running your conservative_steps ({DEMO_STEPS} steps) ..."
+        q = paths[i][k]
         if (i, k) not in pngs:
             pngs[(i, k)] = figure.png(paths, i, k, a)
         image.value = pngs[(i, k)]
@@ -505,20 +512,19 @@ def conservative_backup_demo() -> StaticFallbackBox:
     reset.on_click(on_reset)
     show()
     box = StaticFallbackBox([widgets.HBox([alpha, backup, reset]), steps, image, status],
-                            snapshot=_demo_snapshot)
+                            snapshot=lambda: _demo_snapshot(paths))
     box.controls = {"alpha": alpha, "steps": steps, "backup": backup, "reset": reset}   # for tests
     box.status = status
     box.state = state
     return box
 
 
-def _demo_snapshot() -> bytes:
+def _demo_snapshot(paths: DemoPaths) -> bytes:
     """Static story for kernel-less viewers: alpha = 0 (naive) and alpha = 1 after 1000 steps."""
     fig = Figure(figsize=(9.0, 3.2))
-    paths = _demo_paths()
     for j, a in enumerate((0.0, 1.0)):
         i = int(np.argmin(np.abs(DEMO_ALPHAS - a)))
-        plot_clamp(fig.add_subplot(1, 2, j + 1), paths[:, i],
+        plot_clamp(fig.add_subplot(1, 2, j + 1), paths[i],
                    title=f"α = {a:g}: " + ("the naive loss, nothing moves a0, a2" if a == 0
                                            else "the penalty clamps a0, a2 below a1"))
     fig.tight_layout()

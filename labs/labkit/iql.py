@@ -177,23 +177,6 @@ def dock_grid_dataset(seed: int = 0, n_east: int = 18, n_north: int = 4, jitter:
     return _log(env, episodes)
 
 
-def greedy_walk(env, policy, start: int, max_steps: int):
-    """Follow the table policy ``policy`` (S,) int from ``start``: (path (T + 1,) int, return).
-
-    Stops when the episode terminates or is truncated, or after ``max_steps`` steps.
-    """
-    here = int(env.reset(options={"start": int(start)})[0])
-    path, earned = [here], 0.0
-    while len(path) <= int(max_steps):
-        here, paid, ended, cut, _ = env.step(int(policy[here]))
-        here = int(here)
-        path.append(here)
-        earned += float(paid)
-        if ended or cut:
-            break
-    return np.array(path, dtype=np.int64), earned
-
-
 def draw_dock_grid(ax, env: DockGridEnv, data: dict, paths=(), color=GREEN, title=""):
     """The grid, its log (faint), the dock column, starts, goal, and ``paths`` on top."""
     draw_grid(ax, env, data, paths, color, title)

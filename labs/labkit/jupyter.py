@@ -9,6 +9,9 @@
   "Success! Your notebook passes all the tests" is not true while hidden checks exist: the
   last cell of every lab has the course's own **Check my notebook** button instead (the
   same report as `python -m labkit.validate`). No news pop-up.
+- **Pages that open offline.** Exporting a notebook to HTML (the File menu, or
+  `jupyter nbconvert --to html` in its terminal) writes math as MathML and each demo as its
+  picture, as `python -m labkit.static` does.
 - Headless where there is no display (it prints the address to open); `--allow-root` as root.
 
 Other options go to `jupyter lab` unchanged (e.g. `--port=9000`).
@@ -57,8 +60,13 @@ def student_config(config_dir: Path) -> None:
     (config_dir / "labconfig").mkdir(parents=True, exist_ok=True)
     (config_dir / "labconfig" / "page_config.json").write_text(
         json.dumps({"disabledExtensions": {name: True for name in LAB_PLUGINS_OFF}}, indent=1))
+    # HTML exports (File > Save and Export Notebook As > HTML, and `jupyter nbconvert` in the
+    # terminal) open offline: math as MathML, each demo as its picture (labkit/static.py)
+    from labkit.static import exporter_config
     (config_dir / "jupyter_server_config.json").write_text(json.dumps(
-        {"ServerApp": {"jpserver_extensions": {name: False for name in SERVER_EXTENSIONS_OFF}}}, indent=1))
+        {"ServerApp": {"jpserver_extensions": {name: False for name in SERVER_EXTENSIONS_OFF}},
+         **exporter_config()}, indent=1))
+    (config_dir / "jupyter_nbconvert_config.json").write_text(json.dumps(exporter_config(), indent=1))
     news = config_dir / "lab" / "user-settings" / Path(*NEWS)
     if not news.exists():                                # the student's own settings win later
         news.parent.mkdir(parents=True, exist_ok=True)

@@ -136,42 +136,16 @@ class DoseBandit:
         return float(self.context_probs @ self.true_reward.max(axis=1))
 
 
-MIN_TEMPTED = 2   # make_world: in at least this many groups the model's peak leaves the data
-
-
-def tempted_contexts(world: DoseBandit, ridge: float = RIDGE) -> np.ndarray:
-    """(X,) bool: where the value model of an endless log would peak outside the data.
-
-    The model fitted to the log's expected content (every (x, a) pair weighted by how
-    often the logger produces it, with its true mean reward) is what a long log's model
-    tends to. True where its largest value in context x is at a dose the doctors never
-    prescribed there. Computed as one weighted least-squares solve.
-    """
-    X, A = world.n_contexts, world.n_actions
-    c, a = np.meshgrid(np.arange(X), np.arange(A), indexing="ij")
-    weight = np.sqrt(LOG_SIZE * world.context_probs[:, None] * world.behaviour).ravel()   # (X A,)
-    phi = features(c, a).reshape(X * A, -1)                                               # (X A, F)
-    rows = np.vstack([weight[:, None] * phi, np.sqrt(ridge) * np.eye(phi.shape[1])])
-    targets = np.concatenate([weight * world.true_reward.ravel(), np.zeros(phi.shape[1])])
-    model = (phi @ np.linalg.lstsq(rows, targets, rcond=None)[0]).reshape(X, A)
-    peak = np.argmax(model, axis=1)
-    return world.behaviour[np.arange(X), peak] == 0
-
-
 def make_world(term: Term | None = None) -> DoseBandit:
     """The chapter's bandit: its parameters and log seeds are drawn for the course term.
 
-    A drawn world whose value model would stay inside the data in (almost) every group
-    has nothing to show (the greedy and the constrained policy would agree), so the
-    term's world is the first draw in which, in at least MIN_TEMPTED groups, the model
-    of an endless log peaks at a dose the doctors never prescribed there. Nothing else
-    about the outcome is selected: whether leaving the data pays is what the lab measures.
+    A drawn world whose value model would stay inside the data in (almost) every group has
+    nothing to show (the greedy and the constrained policy would agree). The course build
+    checks each term's world for that (autograder/claims.py) and, where it fails, redraws
+    the world's parameters (recorded in data/term.json). Nothing else about the outcome is
+    selected: whether leaving the data pays is what the lab measures.
     """
-    rng = term_rng("ch07-world", term)
-    while True:
-        world = DoseBandit.random(rng, log_seed=term_seed("ch07-log", term))
-        if tempted_contexts(world).sum() >= MIN_TEMPTED:
-            return world
+    return DoseBandit.random(term_rng("ch07-world", term), log_seed=term_seed("ch07-log", term))
 
 
 # --- A check helper for deterministic policies (the ladder of labkit.checks) --------------

@@ -92,14 +92,12 @@ def sample_log(n: int, coverage: str = "narrow", seed: int = 0):
     return actions, rewards
 
 
-def _vander(a, degree):
-    return np.asarray(a, dtype=float)[:, None] ** np.arange(degree + 1)   # (n, degree+1)
-
-
 @functools.lru_cache(maxsize=None)
-def _demo_weights():
+def _demo_model() -> np.polynomial.Polynomial:
+    # numpy's own least-squares polynomial, not a features matrix: labkit holds no copy of a
+    # TODO (chapter 0's poly_features; autograder/answers.py checks this)
     a, r = sample_log(DEMO_LOG_SIZE, "narrow", DEMO_SEED)
-    return np.linalg.lstsq(_vander(a, MODEL_DEGREE), r, rcond=None)[0]
+    return np.polynomial.Polynomial.fit(a, r, MODEL_DEGREE)
 
 
 def learned_model(actions) -> np.ndarray:
@@ -108,7 +106,7 @@ def learned_model(actions) -> np.ndarray:
     Accurate under the hump, where the log has data; free to extrapolate outside it.
     """
     a = np.asarray(actions, dtype=float)
-    return (_vander(a.ravel(), MODEL_DEGREE) @ _demo_weights()).reshape(a.shape)
+    return _demo_model()(a)
 
 
 def bin_mass(actions) -> np.ndarray:

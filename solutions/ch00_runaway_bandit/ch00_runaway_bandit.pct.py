@@ -348,14 +348,28 @@ record(f"q2_hidden/masked{len(_cases)}", expect_float(_masked, "greedy_action"),
        hint="greedy_action picked an action that is not allowed: the best allowed value wins, "
             "even when a larger value sits at an unallowed action")
 _cases.append((_qv, _m, _free, _masked))
-record("q2_hidden/naive_index", expect_float(naive_index, "naive_index"),
-       hint="naive_index is not the greedy action over the whole axis of q_hat")
+# TODO 2 on its own: the naive policy is judged on YOUR q_hat (greedy over its whole axis), so a
+# mistake in TODO 1's model costs TODO 1's checks, not this one; with no q_hat at all there is
+# nothing to judge it on (that is TODO 1's loss, said in the output).
+_qh = q_hat if isinstance(q_hat, np.ndarray) and q_hat.shape == env.actions.shape else None
+if _qh is None:
+    print("naive_index is not judged here: q_hat (TODO 1) is missing or has the wrong shape")
+    _judged = [True, True, True]
+else:
+    _i = int(expect_float(naive_index, "naive_index"))
+    _judged = [_i == int(np.argmax(_qh)), expect_float(naive_action, "naive_action") == float(env.actions[_i]),
+               expect_float(naive_estimate, "naive_estimate") == float(_qh[_i])]
+record("q2_hidden/naive_is_greedy", _judged,
+       hint="naive_index should be the greedy action over the whole axis of your q_hat (its argmax), "
+            "naive_action env.actions[naive_index] and naive_estimate q_hat[naive_index]")
 ### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
 for _qv, _m, _free, _masked in _cases:
     expect_close(_free, np.argmax(_qv), "greedy_action without `allowed` differs from the reference")
     expect_close(_masked, np.flatnonzero(_m)[np.argmax(_qv[_m])],
                  "greedy_action with `allowed` differs from the reference on random values")
 expect_close(naive_index, np.argmax(q_hat), "naive_index is not the greedy action over the whole axis of q_hat")
+expect_close([naive_action, naive_estimate], [env.actions[naive_index], q_hat[naive_index]],
+             "naive_action and naive_estimate should be env.actions and q_hat at naive_index")
 ### END HIDDEN TESTS
 
 # %% [markdown]
@@ -434,9 +448,21 @@ while len(_cases) < 3:
            hint="score_action differs from the reference for a random action (not necessarily the "
                 "model's favourite): check each of true, regret and overestimate")
     _cases.append((_k, _qv, _tr, _out))
-record("q3_hidden/naive", [expect_float(v, n) for v, n in [(naive_true, "naive_true"), (naive_regret, "naive_regret"),
-                                                           (naive_overestimate, "naive_overestimate")]],
-       hint="naive_true, naive_regret, naive_overestimate should score the naive action with score_action")
+# TODO 3 on its own: the naive action is scored where YOUR naive_index and q_hat put it, so a
+# mistake in TODO 1 or 2 costs their checks, not this one (and without them there is nothing to score).
+_qh = q_hat if isinstance(q_hat, np.ndarray) and q_hat.shape == env.actions.shape else None
+_i = int(naive_index) if isinstance(naive_index, (int, np.integer)) and 0 <= naive_index < env.actions.size else None
+if _qh is None or _i is None:
+    print("the naive action's scores are not judged here: q_hat (TODO 1) or naive_index (TODO 2) is missing")
+    _judged = True
+else:
+    _got = [expect_float(v, n) for v, n in [(naive_true, "naive_true"), (naive_regret, "naive_regret"),
+                                            (naive_overestimate, "naive_overestimate")]]
+    _tr = env.true_reward
+    _judged = bool(np.allclose(_got, [_tr[_i], _tr.max() - _tr[_i], _qh[_i] - _tr[_i]], rtol=1e-9, atol=1e-12))
+record("q3_hidden/naive", _judged,
+       hint="naive_true, naive_regret, naive_overestimate should score your naive_index on your q_hat with "
+            "score_action(naive_index, q_hat, env.true_reward)")
 ### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
 for _k, _qv, _tr, _out in _cases:
     expect_close(_out, [_tr[_k], _tr.max() - _tr[_k], _qv[_k] - _tr[_k]],
@@ -560,9 +586,26 @@ for _A, _N in [(101, 12), (60, 1), (201, 40)]:
     _cases.append((_acts, _logged, _tol, _m))
 expect_mask(in_support, env.actions.shape, "in_support")
 record("q4_hidden/in_support", in_support, hint="in_support is not logged_support of the axis with SUPPORT_TOL")
-record("q4_hidden/conservative", [expect_float(cons_index, "cons_index"), expect_float(cons_true, "cons_true"),
-                                  expect_float(cons_regret, "cons_regret")],
-       hint="the conservative policy should be greedy over q_hat restricted to in_support, scored with score_action")
+# TODO 4 on its own: the conservative policy is checked against YOUR q_hat, greedy_action and
+# score_action (TODOs 1-3, each graded by its own checks): is it their greedy action restricted to
+# your in_support, scored by them? Where they give nothing to check against, it is not judged.
+_qh = q_hat if isinstance(q_hat, np.ndarray) and q_hat.shape == env.actions.shape else None
+try:
+    _c_theirs = int(greedy_action(_qh.copy(), np.asarray(in_support, dtype=bool).copy()))
+    _scored = [float(v) for v in score_action(_c_theirs, _qh.copy(), env.true_reward.copy())[:2]]
+except Exception:      # no q_hat, or TODO 2 / 3 not written: nothing to judge the wiring on
+    _c_theirs = _scored = None
+if _c_theirs is None:
+    print("cons_index is not judged here: q_hat (TODO 1), greedy_action (TODO 2) or score_action (TODO 3) "
+          "gave nothing to check it against")
+    _judged = [True, True]
+else:
+    _judged = [int(expect_float(cons_index, "cons_index")) == _c_theirs,
+               bool(np.allclose([expect_float(cons_true, "cons_true"), expect_float(cons_regret, "cons_regret")],
+                                _scored, rtol=1e-9, atol=1e-12))]
+record("q4_hidden/conservative", _judged,
+       hint="the conservative policy should be greedy_action over q_hat restricted to in_support "
+            "(pass in_support as `allowed`), scored with score_action")
 ### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
 def _ref_support(acts, logged, tol):
     return np.array([np.min(np.abs(logged - x)) <= tol for x in acts])
@@ -676,8 +719,9 @@ expect_close(sweep, np.array(_sweep_ref, dtype=float), "the 20-log comparison di
 # is the limit $\beta \to \infty$: unlogged actions are simply not allowed.
 
 # %% nbgrader={"grade": false, "grade_id": "demo", "locked": true, "schema_version": 3, "solution": false, "task": false}
-# Given: the interactive demo (a static figure is shown where widgets cannot run).
-bandit.runaway_demo(env, log)
+# Given: the interactive demo (a static figure is shown where widgets cannot run); every
+# press trains your fit_value_model from TODO 1.
+bandit.runaway_demo(env, log, fit=fit_value_model)
 
 # %% [markdown]
 # ## 8. Check your understanding

@@ -262,9 +262,31 @@ _m = _rng.random((_B, _A)) < 0.5
 _m[:, 0] = True
 # (at every seed a terminal and a non-terminal transition)
 _case = (_rng.normal(size=_B), _rng.normal(0.0, 2.0, size=(_B, _A)), _m, np.r_[True, False, _rng.random(_B - 2) < 0.2], 0.9)
-_out = expect_array(overestimation(*_case), (_B,), "overestimation")
-assert np.all(_out >= -1e-12), "the naive max can never be below the in-data max: check the sign"
-record("q3_hidden/batch", _out, hint="overestimation differs from naive minus in-data target on a random batch")
+
+
+# TODO 3 on its own: while overestimation runs, the TD targets it calls are the grader's, so
+# a mistake in TODO 1 or 2 costs their checks, not this one (the student's are put back after).
+def _graders_naive(rewards, q_next, terminals, gamma):
+    return np.asarray(rewards, float) + gamma * np.where(terminals, 0.0, np.asarray(q_next, float).max(1))
+
+def _graders_in_data(rewards, q_next, next_support, terminals, gamma):
+    m = np.asarray(next_support, bool)
+    v = np.where(m.any(1), np.where(m, np.asarray(q_next, float), -np.inf).max(1), 0.0)
+    return np.asarray(rewards, float) + gamma * np.where(terminals, 0.0, v)
+
+_theirs = {_k: globals().get(_k) for _k in ("naive_td_target", "in_data_td_target")}
+naive_td_target, in_data_td_target = _graders_naive, _graders_in_data
+try:
+    _out = overestimation(*_case)
+finally:
+    globals().update(_theirs)
+del _graders_naive, _graders_in_data
+_out = expect_array(_out, (_B,), "overestimation")
+assert np.all(_out >= -1e-12), ("overestimation is negative with correct TD targets (TODO 3's own code): "
+                                "it is the naive target minus the in-data one")
+record("q3_hidden/batch", _out, hint="overestimation differs from naive minus in-data target on a random batch, "
+       "computed with correct TD targets (so it is TODO 3's own code): subtract in_data_td_target from "
+       "naive_td_target and pass every argument through, terminals and gamma included")
 ### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
 _r, _q, _m, _t, _g = _case
 _want = (_r + _g * np.where(_t, 0, _q.max(1))) - (_r + _g * np.where(_t, 0, np.where(_m, _q, -np.inf).max(1)))
@@ -477,11 +499,32 @@ _m[:, 1] = True
 # (at every seed a terminal and a non-terminal transition: a target that bootstraps terminals differs)
 _case = (_rng.random((_B, _H)), _rng.random((_B, _A, _H)) * 1.5, _rng.normal(size=_B),
          np.r_[True, False, _rng.random(_B - 2) < 0.2], _m, 0.8, 6, 0.5)
-for _ins in (False, True):
-    _w, _y = fitted_q_iteration(*_case, _ins)
+
+
+# TODO 5 on its own: while fitted_q_iteration runs, the TD targets it calls are the grader's, so
+# a mistake in TODO 1 or 2 costs their checks, not this one (the student's are put back after).
+def _graders_naive(rewards, q_next, terminals, gamma):
+    return np.asarray(rewards, float) + gamma * np.where(terminals, 0.0, np.asarray(q_next, float).max(1))
+
+def _graders_in_data(rewards, q_next, next_support, terminals, gamma):
+    m = np.asarray(next_support, bool)
+    v = np.where(m.any(1), np.where(m, np.asarray(q_next, float), -np.inf).max(1), 0.0)
+    return np.asarray(rewards, float) + gamma * np.where(terminals, 0.0, v)
+
+_theirs = {_k: globals().get(_k) for _k in ("naive_td_target", "in_data_td_target")}
+naive_td_target, in_data_td_target = _graders_naive, _graders_in_data
+try:
+    _runs = [(_ins, fitted_q_iteration(*_case, _ins)) for _ins in (False, True)]
+finally:
+    globals().update(_theirs)
+del _graders_naive, _graders_in_data
+for _ins, _res in _runs:
+    assert isinstance(_res, tuple) and len(_res) == 2, "fitted_q_iteration should return (w, mean_targets)"
+    _w, _y = _res
     expect_array(_y, (6,), "mean_targets")
-    _hint = (f"fitted_q_iteration(in_sample={_ins}) differs from the reference on random features: "
-             "check the ridge term, terminals, which max you use, and when you record the mean target")
+    _hint = (f"fitted_q_iteration(in_sample={_ins}) differs from the reference on random features, run with "
+             "correct TD targets (so it is TODO 5's own loop): check the ridge term, which target in_sample "
+             "picks, that terminals and next_support are passed through, and when you record the mean target")
     record(f"q5_hidden/targets_in_sample_{_ins}", _y, hint=_hint)
     record(f"q5_hidden/w_in_sample_{_ins}", np.asarray(_w, dtype=float), hint=_hint)
     _cases.append((_ins, _w, _y))
@@ -550,15 +593,20 @@ print(f"in-data ever above the bound: {int((finals[:, 1] > value_bound).sum())}/
 # Visible checks: the spiral, measured with your fitted_q_iteration.
 expect_array(naive_curve, (N_ITERS,), "naive_curve")
 expect_array(in_data_curve, (N_ITERS,), "in_data_curve")
-record("q6_spiral/naive_curve", naive_curve, hint="naive FQI on the corridor log differs from the reference")
-record("q6_spiral/in_data_curve", in_data_curve, hint="in-data FQI on the corridor log differs from the reference")
+record("q6_spiral/naive_curve", naive_curve,
+       hint="naive FQI on the corridor log differs from the reference: it runs your naive_td_target (TODO 1) "
+            "in your fitted_q_iteration (TODO 5); if either failed its checks, fix it first")
+record("q6_spiral/in_data_curve", in_data_curve,
+       hint="in-data FQI on the corridor log differs from the reference: it runs your in_data_td_target "
+            "(TODO 2) in your fitted_q_iteration (TODO 5); if either failed its checks, fix it first")
 assert naive_curve[-1] > value_bound, (
     f"naive FQI should end above r_max/(1-gamma) = {value_bound:g} (a value no policy can earn); "
-    f"got {naive_curve[-1]:.3g}: does your naive target max over all actions?")
-assert np.all(np.diff(naive_curve[5:]) > 0), "naive mean targets should keep growing after iteration 5"
+    f"got {naive_curve[-1]:.3g}: does your naive target (TODO 1) max over all actions?")
+assert np.all(np.diff(naive_curve[5:]) > 0), ("naive mean targets should keep growing after iteration 5: "
+                                              "check TODO 1's target and TODO 5's loop")
 assert in_data_curve.max() <= value_bound, (
     f"in-data FQI should stay below {value_bound:g}; got {in_data_curve.max():.3g}: "
-    "does your in-data target ignore unlogged actions?")
+    "does your in-data target (TODO 2) ignore unlogged actions?")
 print("The spiral: visible checks passed; hidden checks run when your notebook is graded.")
 ### BEGIN HIDDEN TESTS
 ### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)

@@ -274,16 +274,38 @@ print("TODO 2: visible checks passed; hidden checks run when your notebook is gr
 _rng, _cases = grading_rng("q2_hidden"), []
 _edges = np.linspace(-1.0, 1.0, 9)                                      # 8 bins of width 0.25
 _centres = 0.5 * (_edges[:-1] + _edges[1:])
+_runs = []
 for _log_id in range(3):
     _counts = _rng.multinomial(64, _rng.dirichlet(np.full(8, 0.5)))     # 64 actions: exact fractions
     _a = _rng.permutation(np.repeat(_centres, _counts))
     _ties = sorted({int(c) for c in _counts if c > 0})
-    for _t in [_ties[0] / 64, _ties[len(_ties) // 2] / 64, (_ties[-1] - 0.5) / 64, 0.5 / 64]:
-        _out = expect_mask(in_support(_a.copy(), _edges, _t), (8,), "in_support")
-        record(f"q2_hidden/case{len(_cases)}", _out,
-               hint="in_support differs from the reference on a random log: compare the estimated "
-                    "pi_beta (fractions, not counts) with the threshold, and keep bins exactly at it (>=)")
-        _cases.append((_a, _t, _out))
+    _runs += [(_a, _t) for _t in [_ties[0] / 64, _ties[len(_ties) // 2] / 64, (_ties[-1] - 0.5) / 64, 0.5 / 64]]
+
+
+# TODO 2 on its own: while in_support runs, the estimate_pi_beta it reaches (through the given
+# pi_beta_one_state) is the grader's, so a mistake in TODO 1 costs TODO 1's checks, not this one
+# (the student's is put back after).
+def _graders_pi_beta(states, actions, bin_edges, n_states, smoothing=0.0):
+    states, actions = np.asarray(states), np.asarray(actions, dtype=float)
+    counts = np.stack([np.histogram(actions[states == s], bins=bin_edges)[0]
+                       for s in range(n_states)]).astype(float) + smoothing
+    totals = counts.sum(axis=1, keepdims=True)
+    return np.where(totals > 0, counts / np.where(totals > 0, totals, 1.0), 0.0)
+
+_theirs = {_k: globals().get(_k) for _k in ("estimate_pi_beta",)}
+estimate_pi_beta = _graders_pi_beta
+try:
+    _outs = [in_support(_a.copy(), _edges, _t) for _a, _t in _runs]
+finally:
+    globals().update(_theirs)
+del _graders_pi_beta
+for (_a, _t), _out in zip(_runs, _outs):
+    _out = expect_mask(_out, (8,), "in_support")
+    record(f"q2_hidden/case{len(_cases)}", _out,
+           hint="in_support differs from the reference on a random log, computed with a correct "
+                "estimate_pi_beta (so it is TODO 2's own code): compare the estimated pi_beta "
+                "(fractions, not counts) with the threshold, and keep bins exactly at it (>=)")
+    _cases.append((_a, _t, _out))
 ### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
 for _a, _t, _out in _cases:
     _want = np.histogram(_a, bins=_edges)[0] / len(_a) >= _t
@@ -388,7 +410,7 @@ print("TODO 3: visible checks passed; hidden checks run when your notebook is gr
 # %% nbgrader={"grade": true, "grade_id": "q3_hidden", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
 # Hidden checks for TODO 3 run here when your notebook is graded.
 ### BEGIN HIDDEN TESTS
-_rng, _cases = grading_rng("q3_hidden"), []
+_rng, _cases, _runs = grading_rng("q3_hidden"), [], []
 _edges = np.linspace(-1.0, 1.0, 13)                                     # 12 bins of width 1/6
 _centres = 0.5 * (_edges[:-1] + _edges[1:])
 for _log_id in range(3):
@@ -407,16 +429,41 @@ for _log_id in range(3):
     _pis = [_counts / 128.0,                                            # the behavior policy itself
             _in_log, _everywhere / _everywhere.sum(),
             np.eye(12)[int(_rng.integers(1, 11))]]                      # deterministic
-    for _pi in _pis:
-        _ood = expect_float(ood_mass(_pi.copy(), _a.copy(), _edges, _t), "ood_mass")
-        _kl = kl_to_behavior(_pi.copy(), _a.copy(), _edges)
-        assert _kl is not None and not np.isnan(_kl), "kl_to_behavior returned nan: 0 log 0 counts as 0"
-        _cases.append((_a, _t, _pi, _ood, float(_kl)))
+    _runs += [(_a, _t, _pi) for _pi in _pis]
+
+
+# TODO 3 on its own: while ood_mass and kl_to_behavior run, the in_support and estimate_pi_beta
+# they call (the latter through the given pi_beta_one_state) are the grader's, so a mistake in
+# TODO 1 or 2 costs their checks, not this one (the student's are put back after).
+def _graders_pi_beta(states, actions, bin_edges, n_states, smoothing=0.0):
+    states, actions = np.asarray(states), np.asarray(actions, dtype=float)
+    counts = np.stack([np.histogram(actions[states == s], bins=bin_edges)[0]
+                       for s in range(n_states)]).astype(float) + smoothing
+    totals = counts.sum(axis=1, keepdims=True)
+    return np.where(totals > 0, counts / np.where(totals > 0, totals, 1.0), 0.0)
+
+def _graders_in_support(actions, bin_edges, threshold):
+    actions = np.asarray(actions, dtype=float)
+    return np.histogram(actions, bins=bin_edges)[0] / actions.size >= threshold
+
+_theirs = {_k: globals().get(_k) for _k in ("estimate_pi_beta", "in_support")}
+estimate_pi_beta, in_support = _graders_pi_beta, _graders_in_support
+try:
+    _outs = [(ood_mass(_pi.copy(), _a.copy(), _edges, _t), kl_to_behavior(_pi.copy(), _a.copy(), _edges))
+             for _a, _t, _pi in _runs]
+finally:
+    globals().update(_theirs)
+del _graders_pi_beta, _graders_in_support
+for (_a, _t, _pi), (_ood, _kl) in zip(_runs, _outs):
+    _ood = expect_float(_ood, "ood_mass")
+    assert _kl is not None and not np.isnan(_kl), "kl_to_behavior returned nan: 0 log 0 counts as 0"
+    _cases.append((_a, _t, _pi, _ood, float(_kl)))
 _oods = np.array([c[3] for c in _cases])
 _kls = np.array([c[4] for c in _cases])
-_hint = ("ood_mass / kl_to_behavior differ from the reference on random logs and policies: weigh the "
-         "OOD bins by the policy, keep bins at the threshold in support, 0 log 0 = 0, inf where "
-         "the policy uses a bin the log never tried")
+_hint = ("ood_mass / kl_to_behavior differ from the reference on random logs and policies, computed with "
+         "a correct in_support and estimate_pi_beta (so it is TODO 3's own code): weigh the OOD bins by "
+         "the policy, keep bins at the threshold in support, 0 log 0 = 0, inf where the policy uses a "
+         "bin the log never tried")
 record("q3_hidden/ood", _oods, hint=_hint)
 record("q3_hidden/kl_is_inf", np.isinf(_kls).astype(float), hint=_hint)
 record("q3_hidden/kl_finite", np.where(np.isinf(_kls), 0.0, _kls), hint=_hint)

@@ -418,7 +418,7 @@ print("TODO 3: visible checks passed; hidden checks run when your notebook is gr
 # %% nbgrader={"grade": true, "grade_id": "q3_hidden", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
 # Hidden checks for TODO 3 run here when your notebook is graded.
 ### BEGIN HIDDEN TESTS
-_rng, _cases = grading_rng("q3_hidden"), []
+_rng, _cases, _runs = grading_rng("q3_hidden"), [], []
 for _k, (_A, _eps, _kw) in enumerate([(6, 0.3, {}), (6, 1e-3, {}), (9, 1.0, {}), (5, 0.05, {}),
                                       (7, 0.0, {}), (4, 20.0, {}), (8, 0.6, {"lam_lo": 1e-2, "lam_hi": 10.0}),
                                       (6, 0.2, {"tol": 1e-9}), (6, 1e-4, {"lam_lo": 0.5, "lam_hi": 5.0})]):
@@ -426,16 +426,44 @@ for _k, (_A, _eps, _kw) in enumerate([(6, 0.3, {}), (6, 1e-3, {}), (9, 1.0, {}),
     _pb[_rng.integers(_A)] = 0.0                                     # one action never logged
     _pb = _pb / _pb.sum()
     _q = _rng.normal(0.0, 1.5, _A)
-    _lam = expect_lambda(lambda_for_epsilon(_pb.copy(), _q.copy(), _eps, **_kw), "lambda_for_epsilon")
-    _kl = float(kl_divergence(kl_improvement(_pb, _q, _lam), _pb))
+    _runs.append((_pb, _q, _eps, _kw))
+
+
+# TODO 3 on its own: while lambda_for_epsilon runs, the KL and the improvement step it calls are
+# the grader's (and so is the KL the leash is checked with below), so a mistake in TODO 1 or 2
+# costs their checks, not this one (the student's are put back after).
+def _graders_kl(p, q):
+    p, q = np.asarray(p, dtype=float), np.asarray(q, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.sum(np.where(p > 0, p * np.log(p / q), 0.0), axis=-1)
+
+def _graders_improvement(pi_beta, q, lam):
+    pi_beta, q = np.asarray(pi_beta, dtype=float), np.asarray(q, dtype=float)
+    with np.errstate(divide="ignore"):
+        z = np.log(pi_beta) + q / lam
+    w = np.exp(z - z.max(axis=-1, keepdims=True))
+    return w / w.sum(axis=-1, keepdims=True)
+
+_theirs = {_k: globals().get(_k) for _k in ("kl_divergence", "kl_improvement")}
+kl_divergence, kl_improvement = _graders_kl, _graders_improvement
+try:
+    _lams = [lambda_for_epsilon(_pb.copy(), _q.copy(), _eps, **_kw) for _pb, _q, _eps, _kw in _runs]
+finally:
+    globals().update(_theirs)
+_lams = [expect_lambda(_lam, "lambda_for_epsilon") for _lam in _lams]
+_kls = [float(_graders_kl(_graders_improvement(_pb, _q, _lam), _pb)) for (_pb, _q, _, _), _lam in zip(_runs, _lams)]
+del _graders_kl, _graders_improvement
+for _k, ((_pb, _q, _eps, _kw), _lam, _kl) in enumerate(zip(_runs, _lams, _kls)):
     _hint = (f"lambda_for_epsilon differs from the reference (epsilon = {_eps:g}, search range and tol "
-             f"{_kw or 'default'}): the smallest lambda within the leash, bisected on log(lambda), the end "
+             f"{_kw or 'default'}), run with a correct kl_improvement and kl_divergence (so it is TODO 3's "
+             "own code): the smallest lambda within the leash, bisected on log(lambda), the end "
              "that keeps the bound, lam_lo / np.inf at the two ends")
     record(f"q3_hidden/case{_k}", [bool(np.isinf(_lam)), 0.0 if np.isinf(_lam) else _lam], rtol=1e-4,
            hint=_hint)
     record(f"q3_hidden/case{_k}_within", bool(_kl <= _eps),
-           hint=f"lambda_for_epsilon (epsilon = {_eps:g}) returned a lambda whose policy breaks the leash: "
-                "return the end of the bracket that keeps KL(pi || pi_beta) <= epsilon")
+           hint=f"lambda_for_epsilon (epsilon = {_eps:g}) returned a lambda whose policy breaks the leash, "
+                "measured with a correct kl_improvement and kl_divergence: return the end of the bracket "
+                "that keeps KL(pi || pi_beta) <= epsilon")
     _cases.append((_pb, _q, _eps, _kw, _lam))
 ### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
 def _ref_kl_of(pb, q, lam):

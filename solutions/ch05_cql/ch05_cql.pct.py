@@ -260,7 +260,7 @@ print("TODO 2: visible checks passed; hidden checks run when your notebook is gr
 # %% nbgrader={"grade": true, "grade_id": "q2_hidden", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
 # Hidden checks for TODO 2 run here when your notebook is graded.
 ### BEGIN HIDDEN TESTS
-_rng, _cases = grading_rng("q2_hidden"), []
+_rng, _inputs, _cases = grading_rng("q2_hidden"), [], []
 for _B, _A in [(1, 3), (10, 4), (40, 5)]:
     _q = _rng.normal(1.0, 2.0, size=(_B, _A))
     _a = _rng.integers(0, _A, size=_B)
@@ -270,16 +270,33 @@ for _B, _A in [(1, 3), (10, 4), (40, 5)]:
     _gamma = float(_rng.uniform(0.5, 0.99))
     _qt = torch.tensor(_q, requires_grad=True)
     _y = torch.tensor(_r) + _gamma * _qt[_nxt].max(dim=1).values   # a target built from the model itself
-    _out = cql_loss(_qt, torch.tensor(_a), _y, _alpha)
+    _inputs.append((_q, _a, _alpha, _qt, _y))
+
+
+# TODO 2 on its own: while cql_loss runs, the cql_penalty it calls is the grader's, so a
+# mistake in TODO 1 costs TODO 1's checks, not this one (the student's is put back after).
+def _graders_penalty(q_values, actions, alpha):
+    data_value = q_values.gather(1, actions.long().view(-1, 1)).squeeze(1)
+    return alpha * (torch.logsumexp(q_values, dim=1) - data_value).mean()
+
+_theirs = {_k: globals().get(_k) for _k in ("cql_penalty",)}
+cql_penalty = _graders_penalty
+try:
+    _outs = [cql_loss(_qt, torch.tensor(_a), _y, _alpha) for _q, _a, _alpha, _qt, _y in _inputs]
+finally:
+    globals().update(_theirs)
+del _graders_penalty
+for (_q, _a, _alpha, _qt, _y), _out in zip(_inputs, _outs):
     _value = expect_scalar_tensor(_out, "cql_loss")
     _out.backward()
     assert _qt.grad is not None, "cql_loss's result does not depend on q_values"
-    _hint = ("cql_loss differs from the reference on a random batch: the mean of (Q(s_i, a_i) - y_i)^2 over the "
-             "logged actions only, plus cql_penalty with alpha applied once")
+    _hint = ("cql_loss differs from the reference on a random batch, computed with a correct cql_penalty (so it "
+             "is TODO 2's own code): the mean of (Q(s_i, a_i) - y_i)^2 over the logged actions only, plus "
+             "cql_penalty with alpha applied once")
     record(f"q2_hidden/value{len(_cases)}", _value, rtol=1e-9, atol=1e-9, hint=_hint)
     record(f"q2_hidden/grad{len(_cases)}", _qt.grad.numpy(), rtol=1e-9, atol=1e-9,
-           hint="the gradient of cql_loss differs from the reference: the target is a label (detach it), "
-                "the prediction and the penalty carry the gradient")
+           hint="the gradient of cql_loss differs from the reference (computed with a correct cql_penalty): "
+                "the target is a label (detach it), the prediction and the penalty carry the gradient")
     _cases.append((_q, _a, _y.detach().numpy(), _alpha, _value, _qt.grad.numpy().copy()))
 ### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
 def _ref_loss(q, a, y, alpha):
@@ -383,21 +400,45 @@ print("TODO 3: visible checks passed; hidden checks run when your notebook is gr
 # %% nbgrader={"grade": true, "grade_id": "q3_hidden", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
 # Hidden checks for TODO 3 run here when your notebook is graded.
 ### BEGIN HIDDEN TESTS
-_rng, _cases = grading_rng("q3_hidden"), []
+_rng, _inputs, _cases = grading_rng("q3_hidden"), [], []
 for _S, _A, _B, _n in [(1, 3, 1, 7), (4, 3, 12, 5), (6, 4, 30, 25)]:
     _q0 = _rng.normal(1.0, 2.0, size=(_S, _A))
     _states = _rng.integers(0, max(_S - 1, 1), size=_B)     # the last state is never logged (if S > 1)
     _acts = _rng.integers(0, _A, size=_B)
     _y = _rng.normal(1.0, 1.0, size=_B)
     _alpha, _lr = float(_rng.uniform(0.2, 2.0)), float(_rng.uniform(0.05, 0.4))
-    _before = _q0.copy()
-    _path = conservative_steps(_q0, _states.copy(), _acts.copy(), _y.copy(), _alpha, _lr, _n)
+    _inputs.append((_q0, _states, _acts, _y, _alpha, _lr, _n, _q0.copy()))
+
+
+# TODO 3 on its own: while conservative_steps runs, the cql_loss and cql_penalty it calls are
+# the grader's, so a mistake in TODO 1 or 2 costs their checks, not this one (the student's
+# are put back after).
+def _graders_penalty(q_values, actions, alpha):
+    data_value = q_values.gather(1, actions.long().view(-1, 1)).squeeze(1)
+    return alpha * (torch.logsumexp(q_values, dim=1) - data_value).mean()
+
+def _graders_loss(q_values, actions, targets, alpha):
+    data_value = q_values.gather(1, actions.long().view(-1, 1)).squeeze(1)
+    bellman = ((data_value - targets.detach()) ** 2).mean()
+    return bellman + alpha * (torch.logsumexp(q_values, dim=1) - data_value).mean()
+
+_theirs = {_k: globals().get(_k) for _k in ("cql_penalty", "cql_loss")}
+cql_penalty, cql_loss = _graders_penalty, _graders_loss
+try:
+    _paths = [conservative_steps(_q0, _states.copy(), _acts.copy(), _y.copy(), _alpha, _lr, _n)
+              for _q0, _states, _acts, _y, _alpha, _lr, _n, _before in _inputs]
+finally:
+    globals().update(_theirs)
+del _graders_penalty, _graders_loss
+for (_q0, _states, _acts, _y, _alpha, _lr, _n, _before), _path in zip(_inputs, _paths):
+    _S, _A = _q0.shape
     expect_array(_path, (_n + 1, _S, _A), "conservative_steps")
     assert np.array_equal(_q0, _before), "conservative_steps must not modify q_init"
     record(f"q3_hidden/path{len(_cases)}", _path, rtol=1e-5, atol=1e-6,
-           hint="conservative_steps differs from the reference on a random table: start from q_init, one "
-                "plain gradient step of size lr per step on cql_loss(Q[states], ...), gradients zeroed "
-                "every step, a copy of the table stored before the first step and after each step")
+           hint="conservative_steps differs from the reference on a random table, computed with a correct "
+                "cql_loss (so it is TODO 3's own code): start from q_init, one plain gradient step of size lr "
+                "per step on cql_loss(Q[states], ...), gradients zeroed every step, a copy of the table "
+                "stored before the first step and after each step")
     _cases.append((_q0, _states, _acts, _y, _alpha, _lr, _n, _path))
 ### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
 def _ref_steps(q0, states, acts, y, alpha, lr, n):
@@ -462,7 +503,16 @@ assert abs(clamp_target - 4.75) < 1e-2, (
 print("The clamp: visible checks passed; hidden checks run when your notebook is graded.")
 ### BEGIN HIDDEN TESTS
 ### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
-_want = cql.lecture_clamp_path(CLAMP_ALPHA, CLAMP_LR, CLAMP_STEPS)
+def _ref_clamp(alpha, lr, n):
+    """Gradient descent at s' in closed form: grad = 2 (Q(a1) - 5) e_1 + alpha (softmax(Q) - e_1)."""
+    q, out, e1 = cql.LECTURE_Q.copy(), [cql.LECTURE_Q.copy()], np.eye(3)[cql.IN_DATA]
+    for _ in range(n):
+        w = np.exp(q - q.max())
+        q = q - lr * (alpha * (w / w.sum() - e1) + 2.0 * (q[cql.IN_DATA] - cql.TRUE_VALUE) * e1)
+        out.append(q.copy())
+    return np.array(out)
+
+_want = _ref_clamp(CLAMP_ALPHA, CLAMP_LR, CLAMP_STEPS)
 expect_close(clamp_path, _want, "the clamp at the lecture's s' differs from the reference", rtol=1e-5, atol=1e-6)
 expect_close(clamp_target, 0.95 * _want[-1].max(), "the clamped target differs from the reference", rtol=1e-6)
 ### END HIDDEN TESTS
@@ -494,10 +544,13 @@ expect_close(clamp_target, 0.95 * _want[-1].max(), "the clamped target differs f
 # the steps slider, and change $\alpha$: at $\alpha = 0$ nothing pushes the OOD bars down and
 # the target stays at $8.55$; the larger $\alpha$, the faster the max settles on $a_1$ and the
 # target on $4.75$, but also the higher $a_1$ is pulled above its true value on the way.
+# What you see is your `conservative_steps` at $s'$ (run once for each $\alpha$ you pick, the
+# first time you pick it).
 
 # %% nbgrader={"grade": false, "grade_id": "demo", "locked": true, "schema_version": 3, "solution": false, "task": false}
-# Given: the interactive demo (a static figure is shown where widgets cannot run).
-cql.conservative_backup_demo()
+# Given: the interactive demo, drawn from your conservative_steps (a static figure is shown where
+# widgets cannot run).
+cql.conservative_backup_demo(conservative_steps)
 
 # %% [markdown]
 # ## 5. CQL on a gridworld log
@@ -538,9 +591,9 @@ logs = [cql.gridworld_dataset(seed=int(s)) for s, _ in _seeds]
 guesses = [cql.initial_guesses(seed=int(g)) for _, g in _seeds]
 seen = [cql.logged_pairs(d) for d in logs]                                 # (S, A) bool per log
 naive_q = [cql.naive_fqi(d, g) for d, g in zip(logs, guesses)]
-naive_returns = np.array([cql.true_return(cql.greedy_policy(q)) for q in naive_q])
+naive_returns = np.array([cql.greedy_return(q) for q in naive_q])
 bc_returns = np.array([cql.true_return(cql.bc_policy(d)) for d in logs])
-optimal_return = cql.true_return(cql.greedy_policy(cql.optimal_q()))
+optimal_return = cql.greedy_return(cql.optimal_q())
 logger_return = cql.behaviour_return()
 _first = logs[0]
 print(f"{N_LOGS} logs of {[len(d['actions']) for d in logs]} transitions; log 0 takes the shortcut at J "
@@ -583,7 +636,7 @@ def cql_fqi(data, q_init, alpha):
 sweep_q = sweep_returns = cql_q = cql_returns = None   # filled by your conservative_steps below
 _log, _guess = cql.stack(logs, guesses)
 sweep_q = np.stack([cql.unstack(cql_fqi(_log, _guess, a), N_LOGS) for a in ALPHAS])          # (n_alphas, N_LOGS, S, A)
-sweep_returns = np.array([[cql.true_return(cql.greedy_policy(q)) for q in qs] for qs in sweep_q])   # (n_alphas, N_LOGS)
+sweep_returns = np.array([[cql.greedy_return(q) for q in qs] for qs in sweep_q])   # (n_alphas, N_LOGS)
 cql_q = sweep_q[list(ALPHAS).index(ALPHA_CQL)]
 cql_returns = sweep_returns[list(ALPHAS).index(ALPHA_CQL)]
 
@@ -609,7 +662,7 @@ pessimism = None   # filled from the tables above
 expect_array(cql_q, (N_LOGS, cql.N_STATES, cql.N_ACTIONS), "cql_q")
 def _unseen_gap(q, data):
     unseen = ~cql.logged_pairs(data) & cql.visited_states(data)[:, None]     # (S, A)
-    return float(np.mean((q - cql.policy_q(cql.greedy_policy(q)))[unseen]))
+    return float(np.mean((q - cql.greedy_q(q))[unseen]))
 
 def _clamped(q, data):
     """True if at every cell the log acted in, every unseen action is valued below the best logged one."""

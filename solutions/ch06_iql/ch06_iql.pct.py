@@ -50,9 +50,23 @@ import matplotlib.pyplot as plt
 from labkit import iql, stitching, support_mask
 from labkit.checks import expect_array, expect_choice, expect_close, expect_float, grading_rng, record
 from labkit.iql import (BETA, TAU, W_MAX, DockGridEnv, RecordingQ, dock_grid_dataset, expect_policy,
-                        fantasy_table, greedy_walk)
+                        fantasy_table)
 from labkit.stitching import A, B, C, D, LEFT, DOWN, RIGHT, UP, NAMES, WaypointEnv, path_names, waypoint_dataset
 from labkit.term import Choices, term_rng
+
+
+def greedy_walk(env, policy, start, max_steps):
+    """Chapter 1's rollout: follow the table policy ``policy`` (S,) int from ``start`` until
+    the episode ends or ``max_steps`` steps; returns (path (T + 1,) int, return)."""
+    here = int(env.reset(options={"start": int(start)})[0])
+    path, earned = [here], 0.0
+    while len(path) <= int(max_steps):
+        here, paid, ended, cut, _ = env.step(int(policy[here]))
+        path.append(int(here))
+        earned += float(paid)
+        if ended or cut:
+            break
+    return np.array(path, dtype=np.int64), earned
 
 # %% [markdown]
 # ## 1. From SARSA to an in-sample "soft max"
@@ -469,7 +483,7 @@ print("TODO 3: visible checks passed; hidden checks run when your notebook is gr
 # %% nbgrader={"grade": true, "grade_id": "q3_hidden", "locked": true, "points": 3, "schema_version": 3, "solution": false, "task": false}
 # Hidden checks for TODO 3 run here when your notebook is graded.
 ### BEGIN HIDDEN TESTS
-_rng, _cases = grading_rng("q3_hidden"), []
+_rng, _inputs, _cases = grading_rng("q3_hidden"), [], []
 for _S, _A, _N in [(6, 3, 30), (10, 4, 80), (5, 5, 12)]:
     _obs = _rng.integers(0, _S - 1, _N)                               # state S-1 never acts
     _act = _rng.integers(0, _A, _N)
@@ -481,13 +495,39 @@ for _S, _A, _N in [(6, 3, 30), (10, 4, 80), (5, 5, 12)]:
     _logged = support_mask(_obs, _act, _S, _A)
     _table = np.where(_logged, _rng.normal(0.0, 1.0, (_S, _A)), _rng.uniform(5.0, 9.0, (_S, _A)))
     _tau, _gamma = float(_rng.choice([0.7, 0.9, 0.97])), float(_rng.uniform(0.5, 0.95))
-    _q = RecordingQ(_table)
-    _out = iql_update(_q, _obs.copy(), _act.copy(), _rew.copy(), _nxt.copy(), _term.copy(), _tau, _gamma)
+    _inputs.append((_obs, _act, _rew, _nxt, _term, _table, _logged, _tau, _gamma, RecordingQ(_table)))
+
+
+# TODO 3 on its own: while iql_update runs, the expectile it calls is the grader's, so a
+# mistake in TODO 2 costs TODO 2's checks, not this one (the student's is put back after).
+def _graders_expectile(x, tau, max_iters=100):
+    x = np.asarray(x, dtype=float)
+    m = float(x.mean())
+    above = x > m
+    for _ in range(max_iters):
+        w = np.where(above, tau, 1.0 - tau)
+        m = float(np.sum(w * x) / np.sum(w))
+        if np.array_equal(x > m, above):
+            break
+        above = x > m
+    return m
+
+_theirs = {_k: globals().get(_k) for _k in ("expectile",)}
+expectile = _graders_expectile
+try:
+    _outs = [iql_update(_q, _obs.copy(), _act.copy(), _rew.copy(), _nxt.copy(), _term.copy(), _tau, _gamma)
+             for _obs, _act, _rew, _nxt, _term, _table, _logged, _tau, _gamma, _q in _inputs]
+finally:
+    globals().update(_theirs)
+del _graders_expectile
+for (_obs, _act, _rew, _nxt, _term, _table, _logged, _tau, _gamma, _q), _out in zip(_inputs, _outs):
+    _S, _A = _table.shape
     assert isinstance(_out, tuple) and len(_out) == 2, "iql_update should return (v, q_new)"
     _v, _qn = expect_array(_out[0], (_S,), "v"), expect_array(_out[1], (_S, _A), "q_new")
     _hint = ("iql_update differs from the reference on a random stochastic log (repeated pairs, terminals, "
-             "a state that never acts, fantasies off the data): V is the tau-expectile over the logged "
-             "transitions at s, Q the mean of r + gamma V(s') over each pair's transitions")
+             "a state that never acts, fantasies off the data), computed with a correct expectile (so it is "
+             "TODO 3's own code): V is the tau-expectile over the logged transitions at s, Q the mean of "
+             "r + gamma V(s') over each pair's transitions")
     record(f"q3_hidden/v{len(_cases)}", _v, rtol=1e-6, atol=1e-8, hint=_hint)
     record(f"q3_hidden/q{len(_cases)}", _qn[_logged], rtol=1e-6, atol=1e-8, hint=_hint)
     record(f"q3_hidden/outside{len(_cases)}", float(_q.outside(_logged)),

@@ -474,15 +474,50 @@ for _ridge in (showcase.RIDGE, 0.5, 0.01):
     _cases.append((_log, _world.true_reward, _world.context_probs, _ridge))
 _p = _rng.dirichlet(np.ones(2))
 _cases.append((toy_log, toy_truth + _rng.normal(0, 0.1, (2, 3)), _p, 0.1))
+
+
+# TODO 5 on its own: while compare_policies runs, the value model, the two policies and the scoring it
+# calls are the grader's, so a mistake in TODO 1, 2, 3 or 4 costs their checks, not this one (the
+# student's are put back after).
+def _graders_fit(log, featurize, n_contexts, n_actions, ridge):
+    phi = featurize(log["observations"], log["actions"])
+    w = np.linalg.solve(phi.T @ phi + ridge * np.eye(phi.shape[1]), phi.T @ np.asarray(log["rewards"], float))
+    contexts, actions = np.meshgrid(np.arange(n_contexts), np.arange(n_actions), indexing="ij")
+    return featurize(contexts, actions) @ w
+
+def _graders_greedy(q_hat):
+    return np.argmax(np.asarray(q_hat, float), axis=1)
+
+def _graders_constrained(q_hat, log):
+    q_hat = np.asarray(q_hat, float)
+    covered = np.zeros(q_hat.shape, dtype=bool)
+    covered[np.asarray(log["observations"]), np.asarray(log["actions"])] = True
+    return np.argmax(np.where(covered, q_hat, -np.inf), axis=1)
+
+def _graders_value(policy, reward_table, context_probs):
+    _chosen = np.asarray(policy, dtype=int)
+    return float(np.sum(np.asarray(context_probs, float)
+                        * np.asarray(reward_table, float)[np.arange(len(_chosen)), _chosen]))
+
+_theirs = {_k: globals().get(_k) for _k in ("fit_value_model", "greedy_policy", "constrained_policy",
+                                            "policy_value")}
+fit_value_model, greedy_policy, constrained_policy, policy_value = (_graders_fit, _graders_greedy,
+                                                                    _graders_constrained, _graders_value)
+try:
+    _raw = []
+    for _i, (_log, _truth, _p, _ridge) in enumerate(_cases):
+        _raw.append(compare_policies({k: v.copy() for k, v in _log.items()}, showcase.features if _i < 3
+                                     else toy_features, _truth.copy(), _p.copy(), _ridge))
+finally:
+    globals().update(_theirs)
+del _graders_fit, _graders_greedy, _graders_constrained, _graders_value
 _outs = []
-for _i, (_log, _truth, _p, _ridge) in enumerate(_cases):
-    _out = expect_array(compare_policies({k: v.copy() for k, v in _log.items()}, showcase.features if _i < 3
-                                         else toy_features, _truth.copy(), _p.copy(), _ridge),
-                        (2, 2), "compare_policies")
+for _i, _out in enumerate(_raw):
+    _out = expect_array(_out, (2, 2), "compare_policies")
     record(f"q5_hidden/case{_i}", _out, rtol=1e-5, atol=1e-7,
-           hint="compare_policies differs from the reference on another bandit: fit the model on the log, "
-                "build both policies from it, score each with the model's table (estimated) and with "
-                "true_reward (true)")
+           hint="compare_policies differs from the reference on another bandit, computed with correct "
+                "versions of TODOs 1-4 (so it is TODO 5's own code): fit the model on the log, build both "
+                "policies from it, score each with the model's table (estimated) and with true_reward (true)")
     _outs.append(_out)
 ### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
 def _ref_compare(log, feat, truth, p, ridge):

@@ -479,12 +479,33 @@ for _T, _H, _D in [(20, 32, 2), (8, 7, 3), (30, 10, 1)]:
     _grad = lambda x, p=_peak, w=_w: -w * (np.asarray(x) - p) + 0.3 * np.cos(np.asarray(x))   # not linear
     for _t in (int(_rng.integers(1, _T - 1)), _T - 1):
         _x, _z, _s = _rng.normal(size=(_H, _D)), _rng.normal(size=(_H, _D)), float(_rng.uniform(0.5, 5.0))
-        _out = expect_array(guided_step(_x.copy(), _t, _net, _betas.copy(), _ab.copy(), _z.copy(), _grad, _s),
-                            (_H, _D), "guided_step")
-        record(f"q4_hidden/T{_T}_t{_t}", _out, rtol=1e-6, atol=1e-9,
-               hint="guided_step differs from the reference on a random network and return: add scale x "
-                    "sigma_t^2 x the gradient taken at the mean mu_t to mu_t + sigma_t z")
-        _cases.append((_x, _t, _net, _betas, _z, _grad, _s, _out))
+        _cases.append((_x, _t, _net, _betas, _ab, _z, _grad, _s))
+
+
+# TODO 4 on its own: while guided_step runs, the reverse step it calls is the grader's, so a mistake
+# in TODO 2 costs its checks, not this one (the student's reverse_step is put back after).
+def _graders_reverse(x_t, t, eps_model, betas, alpha_bar, z):
+    x_t = np.asarray(x_t, dtype=float)
+    mean = (x_t - betas[t] / np.sqrt(1.0 - alpha_bar[t]) * eps_model(x_t, t)) / np.sqrt(1.0 - betas[t])
+    var = betas[t] * (1.0 - (alpha_bar[t - 1] if t > 0 else 1.0)) / (1.0 - alpha_bar[t])
+    return mean + np.sqrt(var) * np.asarray(z, dtype=float)
+
+_theirs = {_k: globals().get(_k) for _k in ("reverse_step",)}
+reverse_step = _graders_reverse
+try:
+    _raw = [guided_step(_x.copy(), _t, _net, _betas.copy(), _ab.copy(), _z.copy(), _grad, _s)
+            for _x, _t, _net, _betas, _ab, _z, _grad, _s in _cases]
+finally:
+    globals().update(_theirs)
+del _graders_reverse
+_outs = []
+for (_x, _t, _net, _betas, _ab, _z, _grad, _s), _out in zip(_cases, _raw):
+    _out = expect_array(_out, _x.shape, "guided_step")
+    record(f"q4_hidden/T{len(_betas)}_t{_t}", _out, rtol=1e-6, atol=1e-9,
+           hint="guided_step differs from the reference on a random network and return, computed with a "
+                "correct reverse_step (so it is TODO 4's own code): add scale x sigma_t^2 x the gradient "
+                "taken at the mean mu_t to mu_t + sigma_t z")
+    _outs.append(_out)
 ### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
 def _ref_guided(x, t, net, betas, z, grad, s):
     ab = np.cumprod(1.0 - betas)
@@ -494,7 +515,7 @@ def _ref_guided(x, t, net, betas, z, grad, s):
     var = betas[t] * (1.0 - ab_prev) / (1.0 - ab[t])
     return mean + s * var * grad(mean) + np.sqrt(var) * z
 
-for _x, _t, _net, _betas, _z, _grad, _s, _out in _cases:
+for (_x, _t, _net, _betas, _ab, _z, _grad, _s), _out in zip(_cases, _outs):
     expect_close(_out, _ref_guided(_x, _t, _net, _betas, _z, _grad, _s), "guided_step differs from the reference",
                  rtol=1e-6, atol=1e-9)
 ### END HIDDEN TESTS

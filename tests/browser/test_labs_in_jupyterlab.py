@@ -64,6 +64,10 @@ BUSY = f"""() => [...document.querySelectorAll('{PANEL} .jp-CodeCell .jp-InputPr
                 .some(p => p.textContent.includes('*'))"""
 
 
+ACTIVE_UNRUN = f"""() => {{ const p = document.querySelector('{PANEL} .jp-CodeCell.jp-mod-active .jp-InputPrompt');
+                           return p !== null && p.textContent.trim() === '[ ]:'; }}"""
+
+
 def run_cell_by_cell(page, n_cells: int, timeout: float = 300) -> float:
     """Run every cell in turn, as a student does with Ctrl+Enter (run-all stops at the first
     error, and a blank lab's first TODO raises): each cell runs after the previous one ended."""
@@ -71,12 +75,21 @@ def run_cell_by_cell(page, n_cells: int, timeout: float = 300) -> float:
     page.keyboard.press("Escape")                      # command mode: j moves, Ctrl+Enter runs
     start = time.time()
     for i in range(n_cells):
-        page.keyboard.press("Control+Enter")
-        time.sleep(0.05)
-        while page.evaluate(BUSY):
-            if time.time() - start > timeout:
-                raise AssertionError(f"cell {i} still running after {timeout} s")
-            time.sleep(0.1)
+        for attempt in range(3):
+            page.keyboard.press("Control+Enter")
+            time.sleep(0.05)
+            while page.evaluate(BUSY):
+                if time.time() - start > timeout:
+                    raise AssertionError(f"cell {i} still running after {timeout} s")
+                time.sleep(0.1)
+            # A key press can be lost while JupyterLab is still settling the notebook (seen once
+            # in CI: the first code cell kept "[ ]:" and every later one ran); nothing was queued
+            # if the active code cell's prompt never changed, so pressing again is safe.
+            if not page.evaluate(ACTIVE_UNRUN):
+                break
+            time.sleep(0.5)
+            if not page.evaluate(ACTIVE_UNRUN):
+                break
         page.keyboard.press("Escape")
         if i < n_cells - 1:
             page.keyboard.press("j")
@@ -337,3 +350,73 @@ def test_assignment_list_loads_without_error_fetching_courses(page, server):
     shot(page, "assignment-list")
     text = page.inner_text("#course_list_default")
     assert "Error fetching courses" not in text and "Loading" not in text, text
+
+
+OFFLINE_VIEW = """() => ({
+  images: [...document.querySelectorAll('.jp-OutputArea-output img')]
+            .map(i => [i.complete, i.naturalWidth, i.getBoundingClientRect().width]),
+  math: [...document.querySelectorAll('math')].map(m => {
+            const r = m.getBoundingClientRect(); return [r.width, r.height]; }),
+  text: document.body.innerText,
+})"""
+
+
+def _offline_view(browser, url: str, name: str) -> tuple[dict, list[str]]:
+    """The page opened with the network cut (only file: and data: load): what it shows."""
+    context = browser.new_context(viewport={"width": 1280, "height": 800}, device_scale_factor=2)
+    blocked = []
+    context.route("**/*", lambda route: route.continue_() if route.request.url.startswith(("file:", "data:"))
+                  else (blocked.append(route.request.url), route.abort())[1])
+    page = context.new_page()
+    page.goto(url, wait_until="load")
+    page.wait_for_timeout(1500)                       # a renderer that would come, comes
+    view = page.evaluate(OFFLINE_VIEW)
+    for i, box in enumerate(page.locator(".jp-OutputArea-output img").all()[:2]):
+        box.scroll_into_view_if_needed()
+        shot(page, f"{name}-{i}")
+    context.close()
+    return view, blocked
+
+
+def test_an_executed_lab_exported_to_html_shows_its_demo_and_math_offline(browser, server, tmp_path):
+    """As `jupyter nbconvert --execute` leaves it (widget state saved), exported with
+    `python -m labkit.static`: every picture loads and every formula is drawn with no network.
+    nbconvert's own page of the same notebook, side by side, shows neither: the test can fail."""
+    import subprocess
+    import sys
+    from nbclient import NotebookClient
+    from nbconvert import HTMLExporter
+    from labkit.static import NO_MATHJAX, math_spans
+    lab = "ch00_runaway_bandit"
+    nb = nbformat.read(REPO / "solutions" / lab / f"{lab}.ipynb", as_version=4)
+    NotebookClient(nb, timeout=300, kernel_name="python3", store_widget_state=True,
+                   resources={"metadata": {"path": str(REPO / "solutions" / lab)}}).execute()
+    notebook = tmp_path / f"{lab}.ipynb"
+    nbformat.write(nb, notebook)
+    run = subprocess.run([sys.executable, "-m", "labkit.static", str(notebook)], capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    (tmp_path / "nbconvert.html").write_text(HTMLExporter().from_notebook_node(nb)[0], encoding="utf-8")
+    demos = sum(1 for c in nb.cells if c.get("metadata", {}).get("nbgrader", {}).get("grade_id") == "demo")
+    formulas = sum(len(math_spans(c.source)) for c in nb.cells if c.cell_type == "markdown")
+
+    view, blocked = _offline_view(browser, notebook.with_suffix(".html").as_uri(), "static-offline")
+    assert len(view["images"]) >= demos > 0, view["images"]
+    assert all(done and natural > 0 and width > 0 for done, natural, width in view["images"]), view["images"]
+    assert len(view["math"]) == formulas > 10, (len(view["math"]), formulas)
+    assert all(w > 0 and h > 0 for w, h in view["math"]), "a formula is not drawn"
+    assert "\\frac" not in view["text"] and "\\hat" not in view["text"], "TeX shows as text"
+
+    assert not [url for url in blocked if "html-manager" in url or "mathjax" in url.lower()], blocked
+
+    plain, wanted = _offline_view(browser, (tmp_path / "nbconvert.html").as_uri(), "static-nbconvert")
+    assert len(plain["images"]) < len(view["images"]) and "\\hat" in plain["text"], \
+        "nbconvert's own page reads offline too: the case under test is gone"
+    assert [url for url in wanted if "html-manager" in url] and [url for url in wanted if "mathjax" in url], wanted
+
+    # JupyterLab's File > Save and Export Notebook As > HTML in the students' JupyterLab
+    import urllib.request
+    base, token, _ = server
+    page = urllib.request.urlopen(f"{base}/nbconvert/html/solutions/{lab}/{lab}.ipynb?download=false&token={token}",
+                                  timeout=120).read().decode()
+    assert page.count("<math ") > 10 and f'src="{NO_MATHJAX}"' in page, "the server's HTML export is not offline"
