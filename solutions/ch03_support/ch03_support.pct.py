@@ -198,8 +198,9 @@ for _s, _a, _edges, _S, _smoothing, _out in _cases:
 
 # %% [markdown]
 # The chapter's world has one state, so its $\hat\pi_\beta$ is the single row of the
-# $S = 1$ estimate (given). Every later cell uses this helper, and through it your
-# `estimate_pi_beta`.
+# $S = 1$ estimate (given). The experiments below use this helper, and through it your
+# `estimate_pi_beta`; the hidden checks of the later TODOs put a correct estimate in its
+# place while they run, so a mistake here costs this TODO's points, not theirs.
 
 # %% nbgrader={"grade": false, "grade_id": "one_state", "locked": true, "schema_version": 3, "solution": false, "task": false}
 # Given: the one-state world is the S = 1 case of estimate_pi_beta.
