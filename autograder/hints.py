@@ -86,22 +86,38 @@ def _swapped(code: str) -> set[str]:
     return out
 
 
+def _function_uses(code: str) -> dict[str, set[str]]:
+    """{function defined at the top level of ``code``: every identifier its body loads}."""
+    try:
+        tree = ast.parse(code)
+    except SyntaxError:
+        return {}
+    return {node.name: {n.id for n in ast.walk(node) if isinstance(n, ast.Name)}
+            for node in tree.body if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))}
+
+
 def dependencies(source: nbformat.NotebookNode) -> dict[str, list[tuple[str, str]]]:
     """{graded grade_id: [(function, TODO number), ...]}: the other TODOs it builds on.
 
     Shapes: the function is one defined in another TODO's answer cell of ``source``; the
-    list is ordered by TODO number, one entry per TODO."""
+    list is ordered by TODO number, one entry per TODO. A function of a given cell is
+    looked through: a check that calls ch03's given ``pi_beta_one_state`` depends on TODO 1's
+    ``estimate_pi_beta``, which that helper calls."""
     owner: dict[str, str] = {}          # function -> answer grade_id
     uses: dict[str, set[str]] = {}      # answer grade_id -> functions it calls
+    given: dict[str, set[str]] = {}     # function of a given cell -> names its body loads
     for cell in source.cells:
         meta = _meta(cell)
         if meta.get("solution") and cell.cell_type == "code":
             for name in _defines(cell.source):
                 owner[name] = meta["grade_id"]
+        elif cell.cell_type == "code" and not meta.get("grade"):
+            given.update(_function_uses(cell.source))
+    given = {fn: names for fn, names in given.items() if fn not in owner}
     for cell in source.cells:
         meta = _meta(cell)
         if meta.get("solution") and cell.cell_type == "code":
-            uses[meta["grade_id"]] = {n for n in _names(cell.source) if n in owner}
+            uses[meta["grade_id"]] = {n for n in _names(cell.source) if n in owner or n in given}
     result = {}
     for cell in source.cells:
         meta = _meta(cell)
@@ -109,12 +125,15 @@ def dependencies(source: nbformat.NotebookNode) -> dict[str, list[tuple[str, str
             continue
         todo = _todo(meta["grade_id"])
         swapped = _swapped(cell.source) & set(owner)     # the grader's versions, not the student's
-        seen, stack, found = set(swapped), [n for n in _names(cell.source) if n in owner], {}
+        seen, stack, found = set(swapped), [n for n in _names(cell.source) if n in owner or n in given], {}
         while stack:
             fn = stack.pop()
             if fn in seen:
                 continue
             seen.add(fn)
+            if fn not in owner:           # a given helper: what it calls counts, not itself
+                stack.extend(n for n in given[fn] if n in owner or n in given)
+                continue
             dep_todo = _todo(owner[fn])
             if dep_todo and dep_todo != todo:
                 found.setdefault(dep_todo, fn)

@@ -159,3 +159,27 @@ def test_a_hidden_check_that_swaps_in_the_graders_version_blames_no_earlier_todo
     both_wrong = {"q1_hidden": {"passed": False}, "q2_visible": {"passed": False}, "q2_hidden": {"passed": False}}
     assert hints.blame("q2_hidden", both_wrong, deps) == ""
     assert "depends on f (TODO 1)" in hints.blame("q2_visible", both_wrong, deps)
+
+
+def test_a_check_that_calls_a_given_helper_depends_on_the_todo_the_helper_calls():
+    """ch03's shape: a given cell defines h, which calls TODO 1's f; a check of TODO 2 that
+    calls h (not f) still depends on TODO 1, and a given helper is never named as a TODO."""
+    import nbformat
+    from autograder import hints
+
+    def cell(gid, src, solution=False, grade=False):
+        return nbformat.v4.new_code_cell(src, metadata={"nbgrader": {
+            "grade_id": gid, "solution": solution, "grade": grade, "locked": not solution}})
+    given = nbformat.v4.new_code_cell("# Given.\ndef h(x):\n    return f(x)[0]\n\ndef plain(x):\n    return x\n",
+                                      metadata={"nbgrader": {"grade_id": "given", "solution": False,
+                                                             "grade": False, "locked": True}})
+    nb = nbformat.v4.new_notebook(cells=[
+        cell("q1_f", "def f(x):\n    return [x]\n", solution=True),
+        given,
+        cell("q2_g", "def g(x):\n    return 2 * x\n", solution=True),
+        cell("q2_visible", "# Visible checks for TODO 2.\nassert g(h(1)) == 2\n", grade=True),
+        cell("q2_hidden", "# Hidden checks for TODO 2.\nassert g(plain(1)) == 2\n", grade=True),
+    ])
+    deps = hints.dependencies(nb)
+    assert deps["q2_visible"] == [("f", "1")], deps
+    assert deps["q2_hidden"] == [], deps
