@@ -30,6 +30,29 @@ def test_the_claims_see_the_world_the_lab_draws():
     np.testing.assert_allclose(q, ref["q_hat"], rtol=1e-9, atol=1e-12)
 
 
+def test_the_chapter2_4_6_claims_see_the_worlds_the_labs_draw():
+    """claims.py solves chapters 2, 4 and 6 again with code of its own: on the lecture term
+    its numbers must be the reference notebooks' (the visible checks the claims stand for)."""
+    term = current()
+    ref = load_reference("ch02_ood_overestimation")
+    naive, in_data = claims._ch02_runs(claims._ch02_seed(term))[0]
+    np.testing.assert_allclose(naive, ref["naive_curve"], rtol=1e-8)
+    np.testing.assert_allclose(in_data, ref["in_data_curve"], rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(claims._ch02_runs(claims._ch02_seed(term))[:, 0, -1], ref["finals"][:, 0], rtol=1e-8)
+    ref = load_reference("ch04_policy_constraints")
+    world = claims.ch04_world(term)
+    np.testing.assert_allclose(world["q_hat"], ref["q_hat"], rtol=1e-12)
+    np.testing.assert_allclose(world["true"], ref["leash_true"], rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(world["ood"], ref["leash_ood"], rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(world["bcq_true"], ref["bcq_true"], rtol=1e-12)
+    assert list(claims.CH04_BCQ) == list(ref["BCQ_THRESHOLDS"]) and np.array_equal(claims.CH04_EPSILONS, ref["EPSILONS"])
+    ref = load_reference("ch06_iql")
+    for mine, theirs in zip(claims.ch06_property_samples(term), ref["property_samples"].values()):
+        np.testing.assert_array_equal(mine, theirs)
+    curves = [claims.ch06_expectiles(x, ref["PROPERTY_TAUS"]) for x in ref["property_samples"].values()]
+    np.testing.assert_allclose(curves, ref["property_curves"], rtol=1e-9, atol=1e-12)
+
+
 @pytest.fixture(scope="module")
 def swept():
     return claims.sweep(20)
