@@ -13,6 +13,7 @@ the result in data/term.json. ``sweep(n)`` is `python -m autograder terms check 
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Callable
@@ -142,6 +143,91 @@ def _ch00_demo(seed: int) -> bool:
             and all(float(m.max()) <= top for m in models["naive"]))
 
 
+# --- Chapter 1: stitching ----------------------------------------------------------------
+# The world exactly as the lab's cells "grid_data" and "grid_run" draw it: GRID_SEED from the
+# salt "ch01-grid", the ten logs crossing_dataset(seed) for GRID_SEED ... GRID_SEED + 9, the
+# greedy BC and offline-value-iteration policies of each (GAMMA 0.9, 100 backups) rolled out
+# for 40 steps from every start. BC (TODO 1), the backup over logged transitions (TODO 2) and
+# the rollout (TODO 3) are written here again.
+CH01_GAMMA, CH01_ITERS, CH01_STEPS, CH01_LOGS = 0.9, 100, 40, 10
+
+
+def _ch01_seed(term) -> int:
+    from labkit.term import term_int
+    return term_int("ch01-grid", 0, 0, 10_000, term)
+
+
+def ch01_policies(log, n_states: int, n_actions: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """(greedy BC policy (S,), greedy offline-VI policy (S,)) of one gridworld log."""
+    obs, act, nxt = log["observations"], log["actions"], log["next_observations"]
+    counts = np.zeros((n_states, n_actions))
+    np.add.at(counts, (obs, act), 1.0)
+    visits = counts.sum(axis=1, keepdims=True)
+    bc = np.where(visits > 0, counts / np.maximum(visits, 1.0), 1.0 / n_actions)
+    logged = counts > 0
+    q = np.zeros((n_states, n_actions))
+    flat, any_logged = obs * n_actions + act, logged.any(1)
+    for _ in range(CH01_ITERS):
+        v = np.where(any_logged, np.where(logged, q, -np.inf).max(1), 0.0)
+        y = log["rewards"] + CH01_GAMMA * np.where(log["terminals"], 0.0, v[nxt])
+        total = np.bincount(flat, weights=y, minlength=n_states * n_actions).reshape(n_states, n_actions)
+        q = total / np.maximum(counts, 1.0)
+    return bc.argmax(axis=1), np.where(logged, q, -np.inf).argmax(axis=1)
+
+
+def ch01_reaches(env, policy, start: int, max_steps: int = CH01_STEPS) -> bool:
+    """Whether the rollout of a table policy from ``start`` ends at the goal (within the
+    env's own truncation and ``max_steps``)."""
+    s = int(start)
+    for _ in range(min(max_steps, env.max_steps)):
+        s = int(env.next_state[s, policy[s]])
+        if s == env.goal:
+            return True
+    return False
+
+
+@lru_cache(maxsize=4096)
+def _ch01_log_success(seed: int) -> tuple[tuple[bool, ...], tuple[bool, ...]]:
+    """(BC's, offline RL's) success from each start cell on the log of this seed."""
+    from labkit.stitching import CrossingGridEnv, crossing_dataset
+    env = CrossingGridEnv()
+    bc, rl = ch01_policies(crossing_dataset(seed=seed), env.n_states)
+    return (tuple(ch01_reaches(env, bc, s) for s in env.starts),
+            tuple(ch01_reaches(env, rl, s) for s in env.starts))
+
+
+def ch01_success(term) -> tuple[np.ndarray, np.ndarray]:
+    """Cell "grid_run"'s (bc_success, rl_success), (10 logs, 3 starts) of 0/1."""
+    seed = _ch01_seed(term)
+    runs = [_ch01_log_success(s) for s in range(seed, seed + CH01_LOGS)]
+    return (np.array([r[0] for r in runs], float), np.array([r[1] for r in runs], float))
+
+
+def ch01_grid_stitches(term) -> bool:
+    """Cell "q5_grid" (visible check): over the ten logs offline RL reaches the goal from at
+    least 90% of the starts, BC from at most 20%."""
+    bc, rl = ch01_success(term)
+    return bool(rl.mean() >= 0.9 and bc.mean() <= 0.2 and rl.mean() > bc.mean())
+
+
+@lru_cache(maxsize=4096)
+def _ch01_own_log(seed: int) -> bool:
+    from labkit.stitching import CrossingGridEnv, crossing_dataset
+    env, log = CrossingGridEnv(), crossing_dataset(seed=seed)
+    ends = np.flatnonzero(log["terminals"] | log["timeouts"])
+    begins = np.r_[0, ends[:-1] + 1]
+    from_start = [bool(log["terminals"][e]) for b, e in zip(begins, ends) if log["observations"][b] in env.starts]
+    bc, rl = _ch01_log_success(seed)
+    return bool(from_start and not any(from_start) and log["terminals"].any() and all(rl) and not any(bc))
+
+
+def ch01_plotted_log(term) -> bool:
+    """Section 6 and the plots of cell "grid_run" on the term's own log (GRID_SEED): no
+    logged trajectory from a start reaches the goal (some north-bound ones do), yet offline
+    RL reaches it from every start and BC from none."""
+    return _ch01_own_log(_ch01_seed(term))
+
+
 # --- Chapter 2: the death spiral ---------------------------------------------------------
 # The world exactly as the lab's given cells draw it: the term's corridor log (data/
 # ch02_corridor.npz, built by labkit.datasets from the seed of "data:ch02_corridor"), cell
@@ -215,6 +301,125 @@ def ch02_not_one_network(term) -> bool:
     at least 18 of the 20 random first layers, in-data FQI stays below it for all 20."""
     runs = _ch02_runs(_ch02_seed(term))
     return bool((runs[:, 0, -1] > CH02_BOUND).sum() >= 18 and (runs[:, 1].max(1) <= CH02_BOUND).all())
+
+
+# --- Chapter 3: support ------------------------------------------------------------------
+# The world exactly as the lab's cell "world" draws it: LOG_SEED from the salt "ch03-log", the
+# narrow log support.sample_log(2000, "narrow", LOG_SEED), and cell "more_data_run"'s logs
+# LOG_SEED ... LOG_SEED + 9 of 100,000 (narrow and wide) with their prefixes. The estimate of
+# pi_beta (TODO 1), the support (TODO 2), the OOD mass and KL (TODO 3) and the optimizer's gap
+# (TODO 4: a least-squares cubic climbed on the action grid) are written here again.
+CH03_LOG, CH03_REPEATS = 2000, 10
+CH03_SIZES = np.unique(np.logspace(2, 5, 7).round().astype(int))        # cell "more_data_run"'s SIZES
+
+
+def _ch03_seed(term) -> int:
+    from labkit.term import term_int
+    return term_int("ch03-log", 0, 0, 10_000, term)
+
+
+def ch03_gaps(actions, rewards, sizes=CH03_SIZES) -> np.ndarray:
+    """(len(sizes), 3): (pick, promised, true) of the least-squares cubic fitted to each prefix
+    of the log, climbed over support.ACTION_GRID (the normal equations of each prefix are the
+    previous prefix's plus one block's)."""
+    from labkit import support
+    d = support.MODEL_DEGREE
+    a, r = np.asarray(actions, float), np.asarray(rewards, float)
+    X = np.empty((d + 1, a.size))                                              # a^0 ... a^d
+    X[0] = 1.0
+    for k in range(1, d + 1):
+        np.multiply(X[k - 1], a, out=X[k])
+    G = support.ACTION_GRID[:, None] ** np.arange(d + 1)                        # (grid, d + 1)
+    truth = support.true_reward(support.ACTION_GRID)
+    out, gram, xty, done = [], np.zeros((d + 1, d + 1)), np.zeros(d + 1), 0
+    for n in sizes:
+        block = X[:, done:n]
+        gram, xty, done = gram + block @ block.T, xty + block @ r[done:n], n
+        m = G @ np.linalg.solve(gram, xty)
+        i = int(np.argmax(m))
+        out.append((support.ACTION_GRID[i], m[i], truth[i]))
+    return np.array(out)
+
+
+@lru_cache(maxsize=8192)
+def _ch03_log_gaps(seed: int, coverage: str) -> np.ndarray:
+    """(sizes, 3) for one log of cell "more_data_run" (cached per log: neighbouring terms'
+    LOG_SEED ... LOG_SEED + 9 overlap)."""
+    from labkit import support
+    return ch03_gaps(*support.sample_log(int(CH03_SIZES[-1]), coverage, seed=seed))
+
+
+def _ch03_medians(seed: int, coverage: str) -> tuple[np.ndarray, np.ndarray]:
+    """(picks (sizes, 3), gap (sizes,)): the medians over the 10 logs from LOG_SEED = seed."""
+    runs = np.array([_ch03_log_gaps(seed + rep, coverage) for rep in range(CH03_REPEATS)])    # (R, sizes, 3)
+    return np.median(runs, axis=0), np.median(runs[:, :, 1] - runs[:, :, 2], axis=0)
+
+
+def ch03_more_data(term) -> dict:
+    """Cell "more_data_run"'s medians in ``term``: narrow_gap, wide_gap (sizes,), narrow_picks,
+    wide_picks (sizes, 3)."""
+    seed, out = _ch03_seed(term), {}
+    for c in ("narrow", "wide"):
+        out[f"{c}_picks"], out[f"{c}_gap"] = _ch03_medians(seed, c)
+    return out
+
+
+def ch03_volume_without_coverage(term) -> bool:
+    """Cell "q5_more_data" (visible check): from 1000 logged actions on, the narrow log's
+    model promises more than 3 above the truth at its peak, the gap does not close (ends at
+    >= 80% of where it started), wide coverage closes it (|gap| < 0.3) and its pick earns
+    more than 1 above the narrow one. (The narrow half first: it is the one that fails.)"""
+    seed, big = _ch03_seed(term), CH03_SIZES >= 1000
+    narrow_picks, narrow_gap = _ch03_medians(seed, "narrow")
+    if not (np.all(narrow_gap[big] > 3) and narrow_gap[-1] >= 0.8 * narrow_gap[0]):
+        return False
+    wide_picks, wide_gap = _ch03_medians(seed, "wide")
+    return bool(np.all(np.abs(wide_gap[big]) < 0.3) and wide_picks[-1, 2] > narrow_picks[-1, 2] + 1.0)
+
+
+def ch03_pi_beta(actions) -> np.ndarray:
+    """The one-state estimate of pi_beta over support.BIN_EDGES, unsmoothed (K,)."""
+    from labkit import support
+    counts = np.histogram(np.asarray(actions, float), bins=support.BIN_EDGES)[0].astype(float)
+    return counts / counts.sum()
+
+
+def _ch03_shift(p, pi, threshold) -> tuple[float, float]:
+    used = pi > 0
+    kl = np.inf if np.any(p[used] == 0) else float(np.sum(pi[used] * np.log(pi[used] / p[used])))
+    return float(pi[p < threshold].sum()), kl
+
+
+@lru_cache(maxsize=4096)
+def _ch03_world(seed: int) -> dict:
+    from labkit import support
+    actions, _ = support.sample_log(CH03_LOG, "narrow", seed=seed)
+    p = ch03_pi_beta(actions)
+    model = support.learned_model(support.BIN_CENTRES)
+    tilted = p * np.exp((model - model.max()) / 0.2)
+    policies = {"behavior cloning": p, "cautious improver": tilted / tilted.sum(),
+                "greedy on the model": np.eye(p.size)[np.argmax(model)]}
+    inside = np.flatnonzero(p >= support.SUPPORT_THRESHOLD)
+    return {"pi_beta": p, "support": p >= support.SUPPORT_THRESHOLD,
+            "shift": {k: _ch03_shift(p, pi, support.SUPPORT_THRESHOLD) for k, pi in policies.items()},
+            "one_hump": bool(inside.size and np.all(np.diff(inside) == 1)
+                             and support.BIN_EDGES[inside[0]] <= support.HUMP_MEAN < support.BIN_EDGES[inside[-1] + 1]),
+            "greedy_bin_count": int(np.histogram(actions, bins=support.BIN_EDGES)[0][np.argmax(model)])}
+
+
+def ch03_world(term) -> dict:
+    return _ch03_world(_ch03_seed(term))
+
+
+def ch03_shift_table(term) -> bool:
+    """The support plot and the text after cell "shift_policies": the support is one run of
+    bins around the hump; cloning has KL 0 and only the thin tails' OOD mass; the cautious
+    improver's KL is finite and its OOD mass larger; the greedy policy's OOD mass is 1 and its
+    KL infinite (the log holds no action in its bin, cell "smoothing_hides_gap")."""
+    w = ch03_world(term)
+    (bc_ood, bc_kl), (ci_ood, ci_kl), (g_ood, g_kl) = w["shift"].values()
+    return bool(w["one_hump"] and abs(bc_kl) < 1e-12 and 0 < bc_ood < 0.05 and np.isfinite(ci_kl)
+                and ci_ood > bc_ood and g_ood == 1.0 and g_kl == np.inf and w["greedy_bin_count"] == 0)
 
 
 # --- Chapter 4: policy constraints -------------------------------------------------------
@@ -339,6 +544,152 @@ def ch04_bcq_thresholds(term) -> bool:
                 and w["bcq_ood"][i1] == 0.0 and w["bcq_greedy"][i4])
 
 
+# --- Chapter 5: CQL ----------------------------------------------------------------------
+# The world exactly as the lab's cell "grid_logs" draws it: N_LOGS = 5 pairs of seeds from
+# term_rng("ch05-gridworld-logs"), each a log (cql.gridworld_dataset) and a table of guesses
+# (cql.initial_guesses), trained by cell "grid_cql" on the stacked logs for every alpha of
+# ALPHAS. Gradient descent on the CQL loss (TODOs 1-3) is written here again in numpy, for all
+# alphas at once, with the batch gradient summed per (state, action) pair: for the batch of
+# the B logged rows,
+#   dL/dQ(s, a) = (2 / B) (n(s, a) Q(s, a) - sum of the targets at (s, a))
+#                 + (alpha / B) (n(s) softmax Q(s, .)_a - n(s, a)).
+CH05_LOGS, CH05_ITERS, CH05_INNER, CH05_LR_SCALE = 5, 50, 6, 0.8
+CH05_ALPHAS = np.array([0.0, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 100.0])
+CH05_ALPHA_CQL = 0.3
+
+
+def _ch05_seeds(term) -> tuple:
+    from labkit.term import term_rng
+    return tuple(map(tuple, term_rng("ch05-gridworld-logs", term).integers(0, 2**31, size=(CH05_LOGS, 2)).tolist()))
+
+
+def ch05_log(seed: int) -> dict:
+    """cql.gridworld_dataset(seed) with its defaults, drawn faster: its logger calls
+    rng.choice(A, p=pi_beta[s]) once a step, which takes one rng.random() and returns the
+    first action whose cumulative probability exceeds it; the uniforms are drawn in one go
+    (the same stream). Tests check it against labkit's."""
+    from labkit import cql
+    rng = np.random.default_rng(seed)
+    cdf = np.cumsum(cql.behaviour_policy(), axis=1)
+    cdf = cdf / np.where(cdf[:, -1:] > 0, cdf[:, -1:], 1.0)
+    u, k = rng.random(cql.N_EPISODES * cql.MAX_STEPS), 0
+    obs, act, timeouts = [], [], []
+    for _ in range(cql.N_EPISODES):
+        s = cql.START
+        for t in range(cql.MAX_STEPS):
+            a = int(np.searchsorted(cdf[s], u[k], side="right"))
+            k += 1
+            obs.append(s)
+            act.append(a)
+            s = int(cql.NEXT_STATE[s, a])
+            timeouts.append(bool(not cql.TERMINAL[s] and t == cql.MAX_STEPS - 1))
+            if cql.TERMINAL[s]:
+                break
+    obs, act, timeouts = np.array(obs, np.int64), np.array(act, np.int64), np.array(timeouts, bool)
+    nxt = cql.NEXT_STATE[obs, act]
+    return {"observations": obs, "actions": act, "rewards": cql.REWARD[obs, act].astype(np.float64),
+            "next_observations": nxt.astype(np.int64), "terminals": cql.TERMINAL[nxt].astype(bool),
+            "timeouts": timeouts}
+
+
+def ch05_cql_fqi(data, q_init, alphas) -> np.ndarray:
+    """(len(alphas), S, A): cell "grid_cql"'s cql_fqi for each alpha, on one (stacked) log."""
+    from labkit import cql
+    obs, act = data["observations"], data["actions"]
+    alphas = np.asarray(alphas, float)[:, None, None]                         # (L, 1, 1)
+    B, (S, A), L = len(obs), q_init.shape, alphas.shape[0]
+    n_sa = cql.pair_totals(obs, act, None, S)                                  # (S, A)
+    n_s = n_sa.sum(axis=1, keepdims=True)                                      # (S, 1)
+    lr = CH05_LR_SCALE * B / np.bincount(obs).max() / (1.0 + alphas)          # (L, 1, 1)
+    q = np.broadcast_to(np.asarray(q_init, float), (L, S, A)).copy()
+    keep = np.where(data["terminals"], 0.0, 1.0)
+    flat = (np.arange(L)[:, None] * (S * A) + (obs * A + act)[None, :]).ravel()   # (L B,) pair of each row
+    rows = np.flatnonzero(n_s[:, 0] > 0)       # only the logged states' rows have a gradient
+    n_sa, n_s = n_sa[rows], n_s[rows]
+    bellman, push, pull = lr * (2.0 / B), lr * (alphas / B) * n_s, lr * (alphas / B) * n_sa
+    for _ in range(CH05_ITERS):
+        y = data["rewards"] + cql.GAMMA * keep * q.max(axis=2)[:, data["next_observations"]]   # (L, B)
+        y_sum = np.bincount(flat, weights=y.ravel(), minlength=L * S * A).reshape(L, S, A)[:, rows]
+        qr = q[:, rows]
+        for _ in range(CH05_INNER):
+            z = np.exp(qr - qr.max(axis=2, keepdims=True))
+            qr = qr - (bellman * (n_sa * qr - y_sum) + push * (z / z.sum(axis=2, keepdims=True)) - pull)
+        q[:, rows] = qr
+    return q
+
+
+def _ch05_true_q(policies) -> np.ndarray:
+    """cql.policy_q for several policies (P, S) at once: (P, S, A)."""
+    from labkit import cql
+    policies = np.asarray(policies)
+    keep = np.where(cql.TERMINAL, 0.0, 1.0)
+    q = np.zeros((len(policies), cql.N_STATES, cql.N_ACTIONS))
+    for _ in range(300):
+        v = np.take_along_axis(q, policies[:, :, None], 2)[:, :, 0]
+        q = cql.REWARD + cql.GAMMA * (keep * v)[:, cql.NEXT_STATE]
+    return q
+
+
+@lru_cache(maxsize=1024)
+def _ch05_world(seeds: tuple) -> dict:
+    from labkit import cql
+    logs = [ch05_log(int(s)) for s, _ in seeds]
+    guesses = [cql.initial_guesses(seed=int(g)) for _, g in seeds]
+    naive_q = [cql.naive_fqi(d, g) for d, g in zip(logs, guesses)]
+    log, guess = cql.stack(logs, guesses)
+    sweep_q = np.stack([cql.unstack(q, len(logs)) for q in ch05_cql_fqi(log, guess, CH05_ALPHAS)])
+    cql_q = sweep_q[list(CH05_ALPHAS).index(CH05_ALPHA_CQL)]
+    tables = np.concatenate([naive_q, cql_q])                                  # (2 K, S, A)
+    true_q = _ch05_true_q(tables.argmax(axis=2))
+    unseen = [~cql.logged_pairs(d) & cql.visited_states(d)[:, None] for d in logs]
+    gaps = np.array([float(np.mean((q - t)[u])) for q, t, u in zip(tables, true_q, unseen + unseen)])
+
+    def clamped(q, d):
+        s_seen = cql.logged_pairs(d)
+        return all(q[s][~s_seen[s]].max() < q[s][s_seen[s]].max()
+                   for s in np.flatnonzero(cql.visited_states(d)) if (~s_seen[s]).any())
+
+    return {"naive_returns": np.array([cql.greedy_return(q) for q in naive_q]),
+            "bc_returns": np.array([cql.true_return(cql.bc_policy(d)) for d in logs]),
+            "sweep_q": sweep_q, "cql_q": cql_q,
+            "sweep_returns": np.array([[cql.greedy_return(q) for q in qs] for qs in sweep_q]),
+            "pessimism": {"naive": gaps[:len(logs)], "cql": gaps[len(logs):],
+                          "cql_clamped": np.array([clamped(q, d) for q, d in zip(cql_q, logs)])}}
+
+
+def ch05_world(term) -> dict:
+    """Cells "grid_logs", "grid_cql" and "grid_pessimism" in ``term`` (cached per seeds)."""
+    return _ch05_world(_ch05_seeds(term))
+
+
+def ch05_cql_wins(term) -> bool:
+    """Cell "q5_gridworld" (visible check) and section 5: naive FQI never reaches the goal;
+    CQL (alpha 0.3) earns more than naive FQI on every log and at least as much as behaviour
+    cloning, more on average."""
+    w = ch05_world(term)
+    cql_r, naive, bc = w["sweep_returns"][list(CH05_ALPHAS).index(CH05_ALPHA_CQL)], w["naive_returns"], w["bc_returns"]
+    return bool(np.all(naive <= 0) and np.all(cql_r > naive) and np.all(cql_r >= bc - 1e-9)
+                and cql_r.mean() > bc.mean())
+
+
+def ch05_alpha_sweep(term) -> bool:
+    """Cell "q5_gridworld" and "What the sweep shows": alpha = 0 is naive FQI (never reaches
+    the goal, return for return), a very large alpha is imitation (mean within 0.1 of BC's)
+    and lies more than 0.1 below the sweep's best."""
+    w = ch05_world(term)
+    r = w["sweep_returns"]
+    return bool(np.all(r[0] <= 0.0) and np.allclose(r[0], w["naive_returns"])
+                and abs(r[-1].mean() - w["bc_returns"].mean()) < 0.1 < r.mean(axis=1).max() - r[-1].mean())
+
+
+def ch05_pessimism(term) -> bool:
+    """Cell "grid_pessimism" and "q5_gridworld": on every log CQL values the unseen pairs
+    below their true value, naive FQI above it, and CQL values every unseen action below the
+    best logged one in every logged cell (the clamp)."""
+    p = ch05_world(term)["pessimism"]
+    return bool(np.all(p["cql"] < 0) and np.all(p["naive"] > 0) and p["cql_clamped"].all())
+
+
 # --- Chapter 6: the expectile (IQL) ------------------------------------------------------
 # The clouds exactly as the lab draws them: the demo's (labkit.iql.demo_cloud, from the salt
 # "ch06-demo-cloud") and cell "property_run"'s three samples ("ch06-expectile-samples").
@@ -435,6 +786,208 @@ def ch07_world_tempts(term) -> bool:
     return int(ch07_tempted_contexts(showcase.make_world(term)).sum()) >= CH07_MIN_TEMPTED
 
 
+# --- Chapter 9: the capstone -------------------------------------------------------------
+# The world exactly as the lab's given cells draw it: the term's maze log (data/ch09_maze.npz,
+# built by labkit.datasets from the seed of "data:ch09_maze"; the lecture term keeps
+# GENERATORS' own seed), SEED = term_int("ch09-seed", 0, 0, 10**6) (cell "references"), the
+# five given methods of labkit.capstone, and the cells "references", "benchmark_run", "beliefs"
+# and "demo". The lab's TODOs (normalised_score, evaluate, results_table) are written here
+# again; evaluate replays the same two random streams as MazeEnv + TablePolicy (the env's
+# reset(seed) is default_rng(seed), one draw per step; the actor's own generator, one draw
+# per step in a stochastic row) without the Gymnasium overhead, so a term costs ~0.2 s.
+# Left out: the leash sweep (cell "leash_sweep": 12 more leashed-policy fixed points per
+# term, about as much again as the whole benchmark) -- its eps = 0.5 column is the
+# benchmark's policy constraint on seeds 0-2, which the ranking claim covers.
+CH09_SEEDS, CH09_EPISODES, CH09_REFERENCE_EPISODES = 5, 40, 200     # cells "benchmark_run", "references"
+CH09_FAR_BELOW = 30.0         # q4_benchmark: "BC should score far below CQL and IQL" (by 30 points)
+CH09_DEMO_EPISODES, CH09_DEMO_SEED = 6, 10_000                     # capstone.drive_demo's defaults
+CH09_BC, CH09_NAIVE, CH09_PC = "BC", "naive FQI", "policy constraint"
+CH09_CQL, CH09_IQL = "CQL (count pessimism)", "IQL (tabular)"
+
+
+def _ch09_seeds(term) -> tuple[int, int]:
+    """(the log's generator seed, -1 for GENERATORS' own; the benchmark's first seed SEED)."""
+    from labkit.term import term_int, term_seed
+    return (term_seed("data:ch09_maze", term) if term.seed else -1), term_int("ch09-seed", 0, 0, 10**6, term)
+
+
+@lru_cache(maxsize=256)
+def _ch09_data(seed: int) -> dict:
+    from labkit import datasets
+    generator, kwargs = datasets.GENERATORS["ch09_maze"]
+    return datasets.resolve(generator)(**(kwargs if seed < 0 else {**kwargs, "seed": seed}))
+
+
+def ch09_evaluate(table, policy_seed: int, n_episodes: int, seed: int, paths: bool = False):
+    """TODO 2 (evaluate) of ``TablePolicy(table, policy_seed)`` in ``MazeEnv()``, replayed:
+    (n_episodes,) the undiscounted returns, the same numbers as the lab's loop; with
+    ``paths`` also every episode's visited cells (as capstone.PathRecorder keeps them)."""
+    from bisect import bisect_right
+    from labkit import capstone as C
+    table = np.asarray(table, float)
+    cdf = np.cumsum(table, axis=1)
+    cdf[:, -1] = 1.0
+    cdf = cdf.tolist()
+    fixed = [int(row.argmax()) if row.max() == 1.0 else None for row in table]
+    horizon = int(n_episodes) * C.MAX_STEPS
+    slips = np.random.default_rng(int(seed)).random(horizon).tolist()           # env.np_random
+    draws = np.random.default_rng(int(policy_seed)).random(horizon).tolist()    # the actor's
+    nxt, goal, start, slip, limit = C.NEXT_STATE.tolist(), C.GOAL, C.START, C.SLIP, C.MAX_STEPS
+    out, walks, k, j = np.zeros(int(n_episodes)), [], 0, 0
+    for e in range(int(n_episodes)):
+        s, t, walk = start, 0, [start]
+        while True:
+            a = fixed[s]
+            if a is None:
+                a, j = bisect_right(cdf[s], draws[j]), j + 1
+            if slips[k] >= slip:
+                s = nxt[s][a]
+            k, t = k + 1, t + 1
+            if paths:
+                walk.append(s)
+            if s == goal or t >= limit:
+                break
+        out[e] = -float(t)
+        walks.append(walk)
+    return (out, walks) if paths else out
+
+
+def ch09_score(returns, r_random, r_expert) -> np.ndarray:
+    """TODO 1 (normalised_score)."""
+    return 100.0 * (np.asarray(returns, float) - float(r_random)) / (float(r_expert) - float(r_random))
+
+
+def ch09_table(scores) -> tuple[np.ndarray, np.ndarray]:
+    """TODO 3 (results_table): mean and std (ddof=0) over seeds of the per-seed mean scores."""
+    per_seed = np.asarray(scores, float).mean(axis=2)
+    return per_seed.mean(axis=1), per_seed.std(axis=1)
+
+
+@lru_cache(maxsize=256)
+def _ch09_references(first: int) -> tuple[float, float]:
+    """Cell "references": (r_random, r_expert) for the term's SEED."""
+    from labkit import capstone as C
+    return (float(ch09_evaluate(C.random_table(), first, CH09_REFERENCE_EPISODES, first).mean()),
+            float(ch09_evaluate(C.expert_table(), first, CH09_REFERENCE_EPISODES, first + 1).mean()))
+
+
+@lru_cache(maxsize=256)
+def _ch09_benchmark(data_seed: int, first: int) -> dict:
+    """Cell "benchmark_run": returns (M, K, E), scores, score_mean, score_std (order of METHODS)."""
+    from labkit import capstone as C
+    data, names = _ch09_data(data_seed), list(C.METHODS)
+    r_random, r_expert = _ch09_references(first)
+    returns = np.zeros((len(names), CH09_SEEDS, CH09_EPISODES))
+    for j, seed in enumerate(first + np.arange(CH09_SEEDS)):
+        trained = C.train_all(C.bootstrap(data, int(seed)))
+        for i, name in enumerate(names):
+            returns[i, j] = ch09_evaluate(trained[name][0], int(seed), CH09_EPISODES, int(seed) + 1000)
+    scores = ch09_score(returns, r_random, r_expert)
+    mean, std = ch09_table(scores)
+    return {"names": names, "returns": returns, "scores": scores, "mean": mean, "std": std,
+            "r_random": r_random, "r_expert": r_expert}
+
+
+@lru_cache(maxsize=256)
+def _ch09_full(data_seed: int) -> dict:
+    """Cell "beliefs" and the demo: every method trained on the whole log."""
+    from labkit import capstone as C
+    return C.train_all(_ch09_data(data_seed))
+
+
+@lru_cache(maxsize=256)
+def _ch09_beliefs(data_seed: int, first: int) -> dict:
+    """Cell "beliefs": {name: (believed Q(S, its action), its episodes' mean discounted worth)}."""
+    from labkit import capstone as C
+    out = {}
+    for name, (policy, q) in _ch09_full(data_seed).items():
+        a = int(policy[C.START].argmax())
+        steps = -ch09_evaluate(policy, first, CH09_EPISODES, first + 2000)
+        out[name] = (float(q[C.START, a]), float(np.mean(-(1 - C.GAMMA ** steps) / (1 - C.GAMMA))))
+    return out
+
+
+def ch09_log_stitches(term) -> bool:
+    """Section 2's text and cell "maze_world": the log has 32 trajectories, none from S to G,
+    and at J it turns towards the dead end D more than 1.5 times as often as towards G ("about
+    twice as often"), though it does take the turn towards G; so BC's mode at J is the turn to D."""
+    from labkit import capstone as C
+    data = _ch09_data(_ch09_seeds(term)[0])
+    traj = C.trajectory_ids(data)
+    for k in range(int(traj.max()) + 1):
+        visits = np.r_[data["observations"][traj == k][:1], data["next_observations"][traj == k]]
+        if visits[0] == C.START and C.GOAL in visits:
+            return False
+    counts = C.LogTables.from_log(data).counts
+    to_dead_end = C.shortest_path_actions(C.DEAD_END)[C.JUNCTION]
+    to_goal = C.shortest_path_actions(C.GOAL)[C.JUNCTION]
+    return bool(traj.max() + 1 == sum(n for _, _, n in C.PIECES)
+                and counts[C.JUNCTION, to_dead_end] > 1.5 * counts[C.JUNCTION, to_goal] > 0
+                and _ch09_full(_ch09_seeds(term)[0])[CH09_BC][0][C.JUNCTION].argmax() == to_dead_end)
+
+
+def ch09_ranking(term) -> bool:
+    """Cell "q4_benchmark" (visible checks), the text after cell "references" and section 8:
+    the references are sane (-100 <= random < expert < -24) and the random policy never finds G
+    (its return is the time limit, -100); on the mean over 5 seeds BC < policy constraint < CQL
+    and IQL, BC by more than 30 points below both; CQL and IQL come close to the expert (over 90)."""
+    from labkit import capstone as C
+    b = _ch09_benchmark(*_ch09_seeds(term))
+    score = dict(zip(b["names"], b["mean"]))
+    bc, pc, top = score[CH09_BC], score[CH09_PC], min(score[CH09_CQL], score[CH09_IQL])
+    return bool(-100.0 <= b["r_random"] < b["r_expert"] < -24.0 and b["r_random"] == -C.MAX_STEPS
+                and bc < pc < top and bc + CH09_FAR_BELOW < top and top > 90.0)
+
+
+def ch09_no_stitching(term) -> bool:
+    """Section 8: BC "scores about as well as the random policy" (nothing in imitation can
+    prefer the rarer turn towards G) and naive FQI "never even leaves the start area": on the
+    mean over the 5 seeds both score under 10. (A bootstrap resample with more turns to G than
+    to D at J makes BC the expert, scoring ~100 on that seed.)"""
+    b = _ch09_benchmark(*_ch09_seeds(term))
+    score = dict(zip(b["names"], b["mean"]))
+    return bool(score[CH09_BC] < 10.0 and score[CH09_NAIVE] < 10.0)
+
+
+def ch09_beliefs(term) -> bool:
+    """Cell "beliefs" and the text after it: naive FQI believes the start is almost free (Q(S,
+    its action) above -5) while every one of its episodes runs out the time limit (worth
+    -(1 - gamma^100) / (1 - gamma) = -63.4, the worst an episode can be worth); CQL and IQL
+    believe less than their episodes are worth (they under-promise)."""
+    from labkit import capstone as C
+    w = _ch09_beliefs(*_ch09_seeds(term))
+    believed, worth = w[CH09_NAIVE]
+    worst = -(1 - C.GAMMA ** C.MAX_STEPS) / (1 - C.GAMMA)
+    return bool(believed > -5.0 and abs(worth - worst) < 1e-9
+                and all(w[n][0] < w[n][1] for n in (CH09_CQL, CH09_IQL)))
+
+
+def ch09_believe_and_drive(term) -> bool:
+    """Cell "beliefs" and the demo together (what each value method believes, what it does)."""
+    return ch09_beliefs(term) and ch09_demo(term)
+
+
+def ch09_demo(term) -> bool:
+    return _ch09_demo(_ch09_seeds(term)[0])
+
+
+@lru_cache(maxsize=256)
+def _ch09_demo(data_seed: int) -> bool:
+    """The "Watch them drive" demo (trained on the whole log, its 6 episodes from seed 10,000)
+    and the text before it: BC never reaches G; naive FQI runs every episode to the time limit,
+    stuck in the start area (S or next to it) pushing into a wall; CQL and IQL reach G in every
+    episode."""
+    from labkit import capstone as C
+    full = _ch09_full(data_seed)
+    walks = {name: ch09_evaluate(policy, 0, CH09_DEMO_EPISODES, CH09_DEMO_SEED, paths=True)[1]
+             for name, (policy, _) in full.items()}
+    naive, near_start = full[CH09_NAIVE][0], C.distances_to(C.START) <= 1
+    stuck = all(len(w) == C.MAX_STEPS + 1 and near_start[w[-1]]
+                and C.NEXT_STATE[w[-1], int(naive[w[-1]].argmax())] == w[-1] for w in walks[CH09_NAIVE])
+    return bool(stuck and all(w[-1] != C.GOAL for w in walks[CH09_BC])
+                and all(w[-1] == C.GOAL for n in (CH09_CQL, CH09_IQL) for w in walks[n]))
+
+
 CLAIMS = [
     Claim("ch00_runaway_bandit", "the naive greedy action lies outside the logged actions and "
           "promises over 4x the best true reward", ("ch00-log",), ch00_naive_leaves),
@@ -446,11 +999,20 @@ CLAIMS = [
           "the naive action off the data", ("ch00-log",), ch00_more_data),
     Claim("ch00_runaway_bandit", "the demo's conservative pick lies inside the data, the naive "
           "one outside it and on the axes", ("ch00-log",), ch00_demo),
+    Claim("ch01_stitching", "on the ten gridworld logs offline RL reaches the goal from >= 90% of the starts, "
+          "BC from <= 20% (visible check q5_grid)", ("ch01-grid",), ch01_grid_stitches),
+    Claim("ch01_stitching", "on the term's plotted log no trajectory from a start reaches the goal, yet offline "
+          "RL reaches it from every start and BC from none", ("ch01-grid",), ch01_plotted_log),
     Claim("ch02_ood_overestimation", "on the corridor log naive FQI ends above r_max/(1-gamma) and keeps "
           "growing after iteration 5, in-data FQI never exceeds it (visible check q6_spiral)",
           ("data:ch02_corridor",), ch02_spiral),
     Claim("ch02_ood_overestimation", "naive FQI ends above the bound for at least 18 of 20 random first "
           "layers, in-data FQI for none", ("data:ch02_corridor",), ch02_not_one_network),
+    Claim("ch03_support", "more data of the narrow pi_beta leaves the optimizer's gap above 3 and open, wide "
+          "coverage closes it and picks far better (visible check q5_more_data)", ("ch03-log",),
+          ch03_volume_without_coverage),
+    Claim("ch03_support", "the log's support is one hump; cloning has KL 0, the cautious improver a finite KL, "
+          "the greedy policy OOD mass 1 and KL inf (no logged action in its bin)", ("ch03-log",), ch03_shift_table),
     Claim("ch04_policy_constraints", "the greedy policy on the learned Q leaves the data in every state "
           "and earns less than imitation", ("ch04-problem", "ch04-log"), ch04_greedy_collapses),
     Claim("ch04_policy_constraints", "the best KL leash lies strictly inside the epsilon sweep and beats "
@@ -459,6 +1021,13 @@ CLAIMS = [
           "sweet spot the true return falls to the greedy collapse", ("ch04-problem", "ch04-log"), ch04_too_loose),
     Claim("ch04_policy_constraints", "BCQ at threshold 0.1 beats threshold 1 in support, and at 1e-4 it is "
           "the greedy policy again", ("ch04-problem", "ch04-log"), ch04_bcq_thresholds),
+    Claim("ch05_cql", "on the gridworld logs naive FQI never reaches the goal; tabular CQL (alpha 0.3) beats it "
+          "on every log and BC on average, never below BC (visible check q5_gridworld)",
+          ("ch05-gridworld-logs",), ch05_cql_wins),
+    Claim("ch05_cql", "the alpha sweep: alpha 0 is naive FQI return for return, alpha 100 is imitation (within "
+          "0.1 of BC) and below the sweep's best", ("ch05-gridworld-logs",), ch05_alpha_sweep),
+    Claim("ch05_cql", "CQL values unseen pairs below their true value (naive FQI above) and below the best "
+          "logged action in every logged cell, on every log", ("ch05-gridworld-logs",), ch05_pessimism),
     Claim("ch06_iql", "the demo's V starts at the cloud's mean and climbs toward its max with tau, over 60% "
           "of the way at 0.99", ("ch06-demo-cloud",), ch06_demo_climbs),
     Claim("ch06_iql", "on the three property samples the expectile climbs from the mean toward the max, "
@@ -466,6 +1035,16 @@ CLAIMS = [
           ("ch06-expectile-samples",), ch06_properties),
     Claim("ch07_showcase", "the value model of an endless log peaks at a never-logged dose in at "
           "least 2 groups (the greedy and the constrained policy disagree)", ("ch07-world",), ch07_world_tempts),
+    Claim("ch09_capstone", "the maze log has no trajectory from S to G, and at J it turns to the dead end over "
+          "1.5x as often as to G (so BC turns to D there)", ("data:ch09_maze",), ch09_log_stitches),
+    Claim("ch09_capstone", "random never reaches G (-100); on the mean over 5 seeds BC < policy constraint < CQL "
+          "and IQL, BC 30 below both, CQL and IQL over 90 (visible check q4_benchmark)",
+          ("ch09-seed", "data:ch09_maze"), ch09_ranking),
+    Claim("ch09_capstone", "BC scores about as well as random and naive FQI never leaves the start area: both under "
+          "10 on the mean over 5 seeds", ("ch09-seed", "data:ch09_maze"), ch09_no_stitching),
+    Claim("ch09_capstone", "naive FQI believes the start is almost free yet every episode runs out stuck next to S; "
+          "CQL and IQL believe less than they get and reach G in every demo episode, BC in none",
+          ("ch09-seed", "data:ch09_maze"), ch09_believe_and_drive),
 ]
 
 
@@ -504,16 +1083,37 @@ def sample_terms(n: int) -> list[str]:
     return [f"{2027 + i // 2}-{('spring', 'fall')[i % 2]}" for i in range(n)]
 
 
-def sweep(n: int, claims=CLAIMS) -> list[tuple[Claim, int, int]]:
-    """For each claim over ``n`` terms: (claim, terms where it holds as first drawn,
-    terms where it holds after ``choose_redraws``)."""
+def _holds_in(name: str, which: tuple[int, ...]) -> tuple[list[bool], list[bool]]:
+    """In the term ``name``: does each claim CLAIMS[i] (i in ``which``) hold as first drawn,
+    and after ``choose_redraws``?"""
     from labkit.term import parse_term
-    raw = {id(c): 0 for c in claims}
-    fixed = dict(raw)
-    for name in sample_terms(n):
-        term = parse_term(name)
-        redrawn, _ = choose_redraws(term, claims)
-        for c in claims:
-            raw[id(c)] += c.holds(term)
-            fixed[id(c)] += c.holds(redrawn)
-    return [(c, raw[id(c)], fixed[id(c)]) for c in claims]
+    chosen = [CLAIMS[i] for i in which]
+    term = parse_term(name)
+    redrawn, _ = choose_redraws(term, chosen)
+    return [c.holds(term) for c in chosen], [c.holds(redrawn) for c in chosen]
+
+
+def sweep(n: int, claims=CLAIMS, workers: int | None = None) -> list[tuple[Claim, int, int]]:
+    """For each claim over ``n`` terms: (claim, terms where it holds as first drawn,
+    terms where it holds after ``choose_redraws``). The terms are independent, so claims
+    of CLAIMS are checked on ``workers`` processes (default: one per core, at most 2)."""
+    index = {id(c): i for i, c in enumerate(CLAIMS)}
+    names = sample_terms(n)
+    workers = min(2, os.cpu_count() or 1) if workers is None else workers
+    if all(id(c) in index for c in claims) and workers > 1 and n > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+        which = tuple(index[id(c)] for c in claims)
+        # spawn, not fork: the caller may hold torch's or BLAS's threads
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            results = list(pool.map(_holds_in, names, [which] * n))
+    else:
+        results = []
+        for name in names:
+            from labkit.term import parse_term
+            term = parse_term(name)
+            redrawn, _ = choose_redraws(term, claims)
+            results.append(([c.holds(term) for c in claims], [c.holds(redrawn) for c in claims]))
+    raw = np.sum([r for r, _ in results], axis=0)
+    fixed = np.sum([f for _, f in results], axis=0)
+    return [(c, int(raw[k]), int(fixed[k])) for k, c in enumerate(claims)]

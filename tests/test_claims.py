@@ -12,6 +12,7 @@ from labkit.term import current, parse_term, term_int, with_redraws
 from conftest import REPO, load_reference
 
 LECTURE = parse_term("lecture")
+CH00 = [c for c in claims.CLAIMS if c.lab == "ch00_runaway_bandit"]
 
 
 def test_every_claim_holds_in_the_lecture_term_as_drawn():
@@ -53,6 +54,85 @@ def test_the_chapter2_4_6_claims_see_the_worlds_the_labs_draw():
     np.testing.assert_allclose(curves, ref["property_curves"], rtol=1e-9, atol=1e-12)
 
 
+def test_the_chapter1_3_5_claims_see_the_worlds_the_labs_draw():
+    """claims.py solves chapters 1, 3 and 5 again with code of its own: on the lecture term
+    its worlds and numbers must be the reference notebooks' (ch05's runs its torch CQL sweep:
+    the slowest reference here)."""
+    from labkit import cql
+    term = current()
+    ref = load_reference("ch01_stitching")
+    assert claims._ch01_seed(term) == ref["GRID_SEED"] and len(ref["GRID_SEEDS"]) == claims.CH01_LOGS
+    assert (claims.CH01_ITERS, claims.CH01_STEPS, claims.CH01_GAMMA) == (ref["GRID_ITERS"], ref["GRID_STEPS"], ref["GAMMA"])
+    bc, rl = claims.ch01_success(term)
+    np.testing.assert_array_equal(bc, ref["bc_success"])
+    np.testing.assert_array_equal(rl, ref["rl_success"])
+    ref = load_reference("ch03_support")
+    assert claims._ch03_seed(term) == ref["LOG_SEED"]
+    assert np.array_equal(claims.CH03_SIZES, ref["SIZES"]) and claims.CH03_REPEATS == ref["N_REPEATS"]
+    more = claims.ch03_more_data(term)
+    for key in ("narrow_gap", "wide_gap", "narrow_picks", "wide_picks"):
+        np.testing.assert_allclose(more[key], ref[key], rtol=1e-8, atol=1e-9, err_msg=key)
+    world = claims.ch03_world(term)
+    np.testing.assert_allclose(world["pi_beta"], ref["pi_beta_hat"], rtol=1e-12)
+    np.testing.assert_array_equal(world["support"], ref["support_bins"])
+    assert list(world["shift"]) == list(ref["shift_table"])
+    np.testing.assert_allclose(list(world["shift"].values()), list(ref["shift_table"].values()), rtol=1e-9)
+    ref = load_reference("ch05_cql")
+    seeds = claims._ch05_seeds(term)
+    for (s, g), log, guess in zip(seeds, ref["logs"], ref["guesses"]):
+        mine = claims.ch05_log(s)
+        assert mine.keys() == log.keys() and all(np.array_equal(mine[k], log[k]) and mine[k].dtype == log[k].dtype
+                                                  for k in log)
+        np.testing.assert_array_equal(cql.initial_guesses(seed=g), guess)
+    assert np.array_equal(claims.CH05_ALPHAS, ref["ALPHAS"]) and claims.CH05_ALPHA_CQL == ref["ALPHA_CQL"]
+    assert (claims.CH05_LOGS, claims.CH05_ITERS, claims.CH05_INNER, claims.CH05_LR_SCALE) == (
+        ref["N_LOGS"], ref["N_ITERS"], ref["INNER_STEPS"], ref["LR_SCALE"])
+    world = claims.ch05_world(term)
+    np.testing.assert_allclose(world["sweep_q"], ref["sweep_q"], rtol=1e-9, atol=1e-10)
+    np.testing.assert_array_equal(world["sweep_returns"], ref["sweep_returns"])
+    np.testing.assert_array_equal(world["naive_returns"], ref["naive_returns"])
+    np.testing.assert_array_equal(world["bc_returns"], ref["bc_returns"])
+    for key in ("naive", "cql"):
+        np.testing.assert_allclose(world["pessimism"][key], ref["pessimism"][key], rtol=1e-9, err_msg=key)
+    np.testing.assert_array_equal(world["pessimism"]["cql_clamped"], ref["pessimism"]["cql_clamped"])
+    # the faster logger is labkit's on other terms' seeds too
+    for name in claims.sample_terms(3):
+        for s, _ in claims._ch05_seeds(parse_term(name)):
+            mine, theirs = claims.ch05_log(s), cql.gridworld_dataset(seed=s)
+            assert all(np.array_equal(mine[k], theirs[k]) for k in theirs), (name, s)
+
+
+def test_the_chapter9_claims_see_the_world_the_lab_draws():
+    """claims.py replays chapter 9's benchmark, its beliefs cell and its demo with its own
+    evaluate, normalised score and results table: on the lecture term its numbers must be the
+    reference notebook's (the visible check q4_benchmark and the text the claims stand for)."""
+    from labkit import capstone
+    term = current()
+    ref = load_reference("ch09_capstone")
+    data_seed, first = claims._ch09_seeds(term)
+    assert first == ref["SEED"]
+    data = claims._ch09_data(data_seed)
+    assert set(data) == set(ref["data"]) and all(np.array_equal(data[k], ref["data"][k]) for k in data)
+    bench = claims._ch09_benchmark(data_seed, first)
+    assert bench["names"] == ref["NAMES"]
+    assert (bench["r_random"], bench["r_expert"]) == (ref["r_random"], ref["r_expert"])
+    np.testing.assert_array_equal(bench["returns"], ref["returns"])
+    np.testing.assert_allclose(bench["scores"], ref["scores"], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(bench["mean"], ref["score_mean"], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(bench["std"], ref["score_std"], rtol=1e-12, atol=1e-12)
+    # cell "beliefs" leaves its last method's (IQL's) numbers behind
+    policy, q = ref["trained_full"][claims.CH09_IQL]
+    believed, worth = claims._ch09_beliefs(data_seed, first)[claims.CH09_IQL]
+    assert believed == q[capstone.START, int(policy[capstone.START].argmax())] and worth == ref["worth"]
+    # the demo's episodes, as drive_demo records them with the notebook's evaluate
+    for name, (policy, _) in ref["trained_full"].items():
+        np.testing.assert_array_equal(claims._ch09_full(data_seed)[name][0], policy)
+        recorder = capstone.PathRecorder(capstone.MazeEnv())
+        ref["evaluate"](recorder, capstone.TablePolicy(policy, seed=0), claims.CH09_DEMO_EPISODES, claims.CH09_DEMO_SEED)
+        assert claims.ch09_evaluate(policy, 0, claims.CH09_DEMO_EPISODES, claims.CH09_DEMO_SEED, paths=True)[1] \
+            == recorder.paths, name
+
+
 @pytest.fixture(scope="module")
 def swept():
     return claims.sweep(20)
@@ -67,7 +147,7 @@ def test_on_twenty_terms_every_claim_holds_after_the_builds_redraws(swept):
 def test_the_redraw_is_needed_and_deterministic():
     """Some term's first draw breaks a chapter 0 claim (so the check can fail); its redraw
     is the same every time, holds every claim and is what the lab then reads."""
-    broken = next(name for name in claims.sample_terms(50) if claims.failing(parse_term(name)))
+    broken = next(name for name in claims.sample_terms(50) if claims.failing(parse_term(name), CH00))
     term, redraws = claims.choose_redraws(parse_term(broken))
     assert redraws and claims.choose_redraws(parse_term(broken)) == (term, redraws)
     assert claims.failing(term) == []
@@ -96,7 +176,7 @@ def test_set_term_records_the_redraws_and_the_labs_read_them(tmp_path, monkeypat
 
 def test_the_chapter0_demo_picks_inside_the_data_in_every_sampled_term():
     for name in claims.sample_terms(20):
-        term = claims.choose_redraws(parse_term(name))[0]
+        term = claims.choose_redraws(parse_term(name), CH00)[0]   # ch00-log's redraw depends on ch00's claims only
         env, log = claims._ch00_lab_log(claims._ch00_seed(term))
         models = bandit.demo_models(env, log, fit=claims.ridge_fit)
         i = int(np.argmax(models["conservative"][-1]))

@@ -215,8 +215,8 @@ assert tuple(_pair) == (LEAK.letter("manifold"), CATCH.letter("slow")), (
 # taking a random action now and then: 16 times from S to the dead end **D**, 8 times
 # from D to G, and 8 times from G back to S. No trajectory goes from S to G. All three
 # pieces pass the junction **J**, where a value-based method can stitch S → J (from the
-# first piece) with J → G (from the second). At J the log turns towards D about twice as
-# often as towards G.
+# first piece) with J → G (from the second). At J the log turns towards D more often
+# than towards G (the cell below counts the turns: how many depends on the term's log).
 
 # %% nbgrader={"grade": false, "grade_id": "maze_world", "locked": true, "schema_version": 3, "solution": false, "task": false}
 # Given: the maze, its log and a picture of both.
@@ -225,6 +225,9 @@ traj = capstone.trajectory_ids(data)
 print(f"{data['actions'].size} logged transitions in {traj.max() + 1} trajectories; "
       f"{int(data['terminals'].sum())} of them end in G; none starts in S and reaches G")
 print(f"the shortest path from S to G has {capstone.distances_to(capstone.GOAL)[capstone.START]} moves")
+_turns = capstone.LogTables.from_log(data).counts[capstone.JUNCTION]
+print(f"at J the log turns towards D {int(_turns[capstone.shortest_path_actions(capstone.DEAD_END)[capstone.JUNCTION]])} "
+      f"times, towards G {int(_turns[capstone.shortest_path_actions(capstone.GOAL)[capstone.JUNCTION]])} times")
 fig, ax = plt.subplots(figsize=(6.5, 3.6), layout="constrained")
 capstone.draw_log(ax, data)
 plt.show()
@@ -717,7 +720,7 @@ for eps in (0.0, 0.25, 0.5, 0.75, 1.0):
 #
 # Pick a method and step through its episodes in the maze (trained on the whole log).
 # The arrows are each method's most likely action per cell; the black line is one
-# episode. Watch BC take the turn to D at J, naive FQI push into the wall above S, and
+# episode. Watch BC take the turn to D at J, naive FQI push into a wall at S or next to it, and
 # CQL and IQL stitch the pieces.
 
 # %% nbgrader={"grade": false, "grade_id": "demo", "locked": true, "schema_version": 3, "solution": false, "task": false}
