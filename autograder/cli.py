@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 from autograder.course import UsageError, resolve_labs
@@ -11,17 +12,29 @@ from autograder.course import UsageError, resolve_labs
 def cmd_build(args) -> int:
     from autograder.build import build_lab
     labs = resolve_labs(args.labs)
+    start = step = time.perf_counter()
+
+    def took() -> str:   # the time of the step that just ended
+        nonlocal step
+        step, before = time.perf_counter(), step
+        return f"({step - before:.1f} s)"
+
     if args.term:
         from autograder.terms import set_term
         for line in set_term(args.term, retrain=args.retrain, log=print):
             print(line)
+        print(f"data/ ready for term {args.term} {took()}")
     elif args.retrain:
         from autograder.terms import regenerate
         for line in regenerate(retrain=True, log=print):
             print(line)
-    for lab in labs:
+        print(f"data/ retrained {took()}")
+    for k, lab in enumerate(labs, 1):
+        print(f"[{k}/{len(labs)}] building {lab} ...", flush=True)
         changed = build_lab(lab)
-        print(f"{lab}: " + ("; ".join(changed) if changed else "up to date"))
+        print(f"{lab}: " + ("; ".join(changed) if changed else "up to date") + f" {took()}")
+    print(f"build: {len(labs)} lab(s) in {time.perf_counter() - start:.0f} s; next: "
+          "`python -m autograder check`, then `python -m autograder bundle` for the students' zip")
     return 0
 
 
