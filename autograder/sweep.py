@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import copy
 import importlib
+import math
 import os
 import sys
 import time
@@ -132,7 +133,7 @@ def sweep_lab(lab: str, n_seeds: int, sweep_seed: int, only: list[str] | None = 
     for student, todo, grade_id, old, new in mutants:
         caught = catch_count(mutate(lab, grade_id, old, new), folder, todo, seeds)
         ok = ok and caught == n_seeds
-        log(f"  {student:40s} {todo:4s} caught at {caught}/{n_seeds} seeds ({100 * caught / n_seeds:.0f}%)"
+        log(f"  {student:40s} {todo:4s} caught at {caught}/{n_seeds} seeds ({math.floor(1000 * caught / n_seeds) / 10:g}%)"
             + ("" if caught == n_seeds else "  <- missed at some seeds"))
     log(f"{lab}: {'every mutant caught at every seed' if ok else 'NOT every mutant caught'} "
         f"({time.perf_counter() - start:.0f} s)")

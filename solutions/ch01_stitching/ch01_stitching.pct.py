@@ -259,7 +259,7 @@ print("TODO 2: visible checks passed; hidden checks run when your notebook is gr
 # %% nbgrader={"grade": true, "grade_id": "q2_hidden", "locked": true, "points": 3, "schema_version": 3, "solution": false, "task": false}
 # Hidden checks for TODO 2 run here when your notebook is graded.
 ### BEGIN HIDDEN TESTS
-_rng, _cases = grading_rng("q2_hidden"), []
+_rng, _cases, _logs = grading_rng("q2_hidden"), [], []
 for _S, _A, _N, _K in [(6, 3, 25, 8), (10, 4, 60, 20), (8, 2, 40, 3)]:
     _obs = _rng.integers(0, _S - 1, size=_N)                     # state S-1 never acts
     _act = _rng.integers(0, _A, size=_N)
@@ -268,8 +268,13 @@ for _S, _A, _N, _K in [(6, 3, 25, 8), (10, 4, 60, 20), (8, 2, 40, 3)]:
     _rew = _rng.normal(-0.5, 1.0, size=_N)                       # many values below 0
     _term = _rng.random(_N) < 0.25
     _term[-2:] = True, False   # at every seed a terminal and a non-terminal transition
-    _case = (_obs, _act, _rew, _nxt, _term, _S, _A, float(_rng.uniform(0.5, 0.95)), _K)
-    _sup = support_mask(_obs, _act, _S, _A)
+    _logs.append((_obs, _act, _rew, _nxt, _term, _S, _A, float(_rng.uniform(0.5, 0.95)), _K))
+# and at every seed a state whose only logged action is worth less than 0 (-2) while its other
+# action was never logged: a max over all actions backs up the unlogged 0 into Q(0, 0)
+_logs.append((np.array([0, 1]), np.array([0, 1]), np.array([-1.0, -2.0]), np.array([1, 2]),
+              np.array([False, True]), 3, 2, 0.9, 3))
+for _case in _logs:
+    _sup = support_mask(_case[0], _case[1], _case[5], _case[6])
     _q = expect_q_table(offline_value_iteration(*_case), _sup, "offline_value_iteration")
     _hint = ("offline_value_iteration differs from the reference on a random stochastic log: check the "
              "max over logged actions only, the mean over repeated pairs, terminals, gamma and n_iters")
