@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -13,15 +14,38 @@ def cmd_build(args) -> int:
     from autograder.build import build_lab
     labs = resolve_labs(args.labs)
     start = step = time.perf_counter()
+    beside: list = []   # the labs' builds, when they run beside the datasets' (see below)
+    reported = threading.Semaphore(0)
 
     def took() -> str:   # the time of the step that just ended
         nonlocal step
         step, before = time.perf_counter(), step
         return f"({step - before:.1f} s)"
 
+    def build_labs_beside() -> None:
+        # A lab's notebooks need the term (data/term.json, written by now), not its datasets:
+        # build them in a second process while this one trains ch08's denoiser (one thread).
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+        pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+        for k, lab in enumerate(labs, 1):
+            future = pool.submit(build_lab, lab)
+            future.add_done_callback(lambda f, k=k, lab=lab: report(f, k, lab))
+            beside.append(future)
+        pool.shutdown(wait=False)
+
+    def report(future, k: int, lab: str) -> None:   # in the pool's thread: one whole line per write
+        try:
+            if not future.exception():
+                sys.stdout.write(f"[{k}/{len(labs)}] {lab}: " + ("; ".join(future.result()) or "up to date")
+                                 + f" ({time.perf_counter() - start:.1f} s since the start)\n")
+                sys.stdout.flush()
+        finally:
+            reported.release()
+
     if args.term:
         from autograder.terms import set_term
-        for line in set_term(args.term, retrain=args.retrain, log=print):
+        for line in set_term(args.term, retrain=args.retrain, log=print, then=build_labs_beside):
             print(line)
         print(f"data/ ready for term {args.term} {took()}")
     elif args.retrain:
@@ -29,10 +53,16 @@ def cmd_build(args) -> int:
         for line in regenerate(retrain=True, log=print):
             print(line)
         print(f"data/ retrained {took()}")
-    for k, lab in enumerate(labs, 1):
-        print(f"[{k}/{len(labs)}] building {lab} ...", flush=True)
-        changed = build_lab(lab)
-        print(f"{lab}: " + ("; ".join(changed) if changed else "up to date") + f" {took()}")
+    if beside:
+        for future in beside:
+            future.result()     # a lab's error is raised here, as in the serial build
+        for _ in beside:
+            reported.acquire()  # every lab's line is out before the last one
+    else:
+        for k, lab in enumerate(labs, 1):
+            print(f"[{k}/{len(labs)}] building {lab} ...", flush=True)
+            changed = build_lab(lab)
+            print(f"{lab}: " + ("; ".join(changed) if changed else "up to date") + f" {took()}")
     print(f"build: {len(labs)} lab(s) in {time.perf_counter() - start:.0f} s; next: "
           "`python -m autograder check`, then `python -m autograder bundle` for the students' zip")
     return 0

@@ -53,9 +53,10 @@ def stash(data: Path = DATA) -> None:
     os.replace(tmp, cached_path)
 
 
-def set_term(name: str, data: Path = DATA, retrain: bool = False, log=None) -> list[str]:
+def set_term(name: str, data: Path = DATA, retrain: bool = False, log=None, then=None) -> list[str]:
     """Make ``name`` the current term of ``data`` and rebuild its datasets (trained ones are
-    reused when already built for that term: see ``labkit.datasets.write_all``).
+    reused when already built for that term: see ``labkit.datasets.write_all``). ``then()``,
+    if given, is called once the term is recorded, before the datasets are rebuilt.
 
     Returns one line per dataset: its new checksum and whether it changed.
     """
@@ -73,6 +74,8 @@ def set_term(name: str, data: Path = DATA, retrain: bool = False, log=None) -> l
         path.unlink(missing_ok=True)
     else:
         path.write_text(json.dumps({"term": term.name, **({"redraws": redraws} if redraws else {})}) + "\n")
+    if then:
+        then()
     return regenerate(data, term, retrain=retrain, log=log)
 
 

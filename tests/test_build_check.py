@@ -118,7 +118,7 @@ def test_build_term_lecture_on_a_clean_clone_changes_nothing_on_another_cpu(tmp_
     assert "ch08_denoiser: kept" in run.stdout and "training" not in run.stdout, run.stdout
     # a talkative build: each step with its time, then what to run next
     n = len(all_labs())
-    assert f"[{n}/{n}] building " in run.stdout and "data/ ready for term lecture (" in run.stdout, run.stdout
+    assert f"[{n}/{n}] {all_labs()[-1]}: " in run.stdout and "data/ ready for term lecture (" in run.stdout, run.stdout
     assert "next: `python -m autograder check`" in run.stdout.splitlines()[-1], run.stdout
     status = subprocess.run(["git", "status", "--porcelain"], cwd=tmp_path, capture_output=True, text=True)
     assert status.stdout == "", f"`build --term lecture` left the clean clone dirty:\n{status.stdout}"
