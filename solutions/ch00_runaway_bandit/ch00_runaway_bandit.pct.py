@@ -252,7 +252,7 @@ plot_bandit(ax, env, log, model=q_hat, title="under the hump the model matches; 
 plt.show()
 
 # %% [markdown]
-# Under the hump the cubic matches the truth to within a couple of noise standard
+# Under the hump the cubic stays close to the truth, within a few noise standard
 # deviations: it has data there.
 # Off the hump nothing pins it down. The logged actions reach only $|a| \le m$ (printed
 # above for your term's log), so at $a = -1$ the cubic term $w_3 a^3$ is $(1/m)^3$ times

@@ -176,8 +176,8 @@ for _obs, _act, _S, _A, _pi in _cases:
 # log is split one to one, right (trajectory 1) and up (trajectory 2). BC has no reason
 # to prefer either: it never looks at the reward. `argmax` breaks the tie toward the
 # lower action index, right. A coin flip at B would go up half the time, by luck, not
-# because anything told it that up is better. The gridworld at the end has no tie to
-# hide behind.
+# because anything told it that up is better. In the gridworld at the end counts can tie
+# too, and the same rule sends BC right.
 #
 # ## 3. Offline value iteration: the Bellman backup on the log
 #
@@ -585,10 +585,11 @@ for _i, _seed in enumerate(GRID_SEEDS):
 ### END HIDDEN TESTS
 
 # %% [markdown]
-# BC copies the majority: east-bound trajectories outnumber north-bound ones at every
-# crossing, so it keeps going right, reaches the right edge where the log never acted,
-# and shuttles there. Value iteration carries the goal's value down the north-bound
-# paths and along the east-bound ones, and the greedy policy turns up at a crossing.
+# BC copies the majority, and the log is mostly east-bound (three times as many
+# trajectories run east as north; where a crossing's counts tie, `argmax` picks right):
+# on the plotted log BC reaches the goal from no start. Value iteration carries the
+# goal's value down the north-bound paths and along the east-bound ones, and the greedy
+# policy turns up at a crossing.
 #
 # ## 7. The demo: Imitate or stitch
 #

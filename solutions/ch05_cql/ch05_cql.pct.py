@@ -746,7 +746,8 @@ for _i in (0, list(ALPHAS).index(ALPHA_CQL)):
 # - **A very large $\alpha$ collapses to imitation.** The regulariser alone is minimised
 #   by $Q(s,\cdot) = \log\hat\pi_\beta(\cdot|s) + $ const (then its softmax *is* the log's action
 #   distribution), so its greedy policy is the most logged action: behaviour cloning. At
-#   J that is the long way round. Between the two, the penalty's pull on every logged
+#   J that is usually the long way round (the logger took it more often; on a log where
+#   the shortcut happens to be the majority, cloning takes the shortcut too). Between the two, the penalty's pull on every logged
 #   action, $\frac{\alpha}{2}\big(1 - \mathrm{softmax}/\hat\pi_\beta\big)$ at the fixed point,
 #   penalises the rarely logged shortcut, and bootstrapping carries that penalty along it.
 #

@@ -762,8 +762,8 @@ expect_close(way_v, [0.9 * _vb, _vb, 0.0, 0.9 * _vb], "IQL's values on the waypo
 # right wall is a charging **dock**: entering it ends the episode with a mediocre
 # reward 0.4. The **goal** (the star, top row) pays 1. The logger loved the dock: most
 # of its trajectories run east from a start cell to the dock; a few run north from the
-# bottom row to the goal. The two kinds cross in the band of start rows, where most
-# logged actions go right. No trajectory goes from a start to the goal (given).
+# bottom row to the goal. The two kinds cross in the band of start rows, where most of
+# the logged actions, taken together, go right. No trajectory goes from a start to the goal (given).
 
 # %% nbgrader={"grade": false, "grade_id": "grid_data", "locked": true, "schema_version": 3, "solution": false, "task": false}
 # Given: the dock gridworld and this term's logs.
@@ -923,7 +923,7 @@ assert iql_success[_k].mean() >= 0.9 and bc_success.mean() <= 0.1
 ### END HIDDEN TESTS
 
 # %% [markdown]
-# Cloning copies the majority: at every crossing most logged actions go right, so it
+# Cloning copies the majority, and in the band most logged actions go right, so it
 # goes to the dock. IQL's $V$ at a crossing is an upper expectile of the logged
 # actions' values, close to the best of them, so "up" (toward the goal) gets a positive
 # advantage and the weighted cloning follows it, crossing after crossing: a path no
