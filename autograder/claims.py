@@ -563,35 +563,6 @@ def _ch05_seeds(term) -> tuple:
     return tuple(map(tuple, term_rng("ch05-gridworld-logs", term).integers(0, 2**31, size=(CH05_LOGS, 2)).tolist()))
 
 
-def ch05_log(seed: int) -> dict:
-    """cql.gridworld_dataset(seed) with its defaults, drawn faster: its logger calls
-    rng.choice(A, p=pi_beta[s]) once a step, which takes one rng.random() and returns the
-    first action whose cumulative probability exceeds it; the uniforms are drawn in one go
-    (the same stream). Tests check it against labkit's."""
-    from labkit import cql
-    rng = np.random.default_rng(seed)
-    cdf = np.cumsum(cql.behaviour_policy(), axis=1)
-    cdf = cdf / np.where(cdf[:, -1:] > 0, cdf[:, -1:], 1.0)
-    u, k = rng.random(cql.N_EPISODES * cql.MAX_STEPS), 0
-    obs, act, timeouts = [], [], []
-    for _ in range(cql.N_EPISODES):
-        s = cql.START
-        for t in range(cql.MAX_STEPS):
-            a = int(np.searchsorted(cdf[s], u[k], side="right"))
-            k += 1
-            obs.append(s)
-            act.append(a)
-            s = int(cql.NEXT_STATE[s, a])
-            timeouts.append(bool(not cql.TERMINAL[s] and t == cql.MAX_STEPS - 1))
-            if cql.TERMINAL[s]:
-                break
-    obs, act, timeouts = np.array(obs, np.int64), np.array(act, np.int64), np.array(timeouts, bool)
-    nxt = cql.NEXT_STATE[obs, act]
-    return {"observations": obs, "actions": act, "rewards": cql.REWARD[obs, act].astype(np.float64),
-            "next_observations": nxt.astype(np.int64), "terminals": cql.TERMINAL[nxt].astype(bool),
-            "timeouts": timeouts}
-
-
 def ch05_cql_fqi(data, q_init, alphas) -> np.ndarray:
     """(len(alphas), S, A): cell "grid_cql"'s cql_fqi for each alpha, on one (stacked) log."""
     from labkit import cql
@@ -633,7 +604,7 @@ def _ch05_true_q(policies) -> np.ndarray:
 @lru_cache(maxsize=1024)
 def _ch05_world(seeds: tuple) -> dict:
     from labkit import cql
-    logs = [ch05_log(int(s)) for s, _ in seeds]
+    logs = [cql.gridworld_dataset(seed=int(s)) for s, _ in seeds]
     guesses = [cql.initial_guesses(seed=int(g)) for _, g in seeds]
     naive_q = [cql.naive_fqi(d, g) for d, g in zip(logs, guesses)]
     log, guess = cql.stack(logs, guesses)
@@ -1083,14 +1054,17 @@ def sample_terms(n: int) -> list[str]:
     return [f"{2027 + i // 2}-{('spring', 'fall')[i % 2]}" for i in range(n)]
 
 
-def _holds_in(name: str, which: tuple[int, ...]) -> tuple[list[bool], list[bool]]:
-    """In the term ``name``: does each claim CLAIMS[i] (i in ``which``) hold as first drawn,
-    and after ``choose_redraws``?"""
+def _holds(name: str, claims) -> tuple[list[bool], list[bool]]:
+    """In the term ``name``: does each claim hold as first drawn, and after ``choose_redraws``?"""
     from labkit.term import parse_term
-    chosen = [CLAIMS[i] for i in which]
     term = parse_term(name)
-    redrawn, _ = choose_redraws(term, chosen)
-    return [c.holds(term) for c in chosen], [c.holds(redrawn) for c in chosen]
+    redrawn, _ = choose_redraws(term, claims)
+    return [c.holds(term) for c in claims], [c.holds(redrawn) for c in claims]
+
+
+def _holds_in(name: str, which: tuple[int, ...]) -> tuple[list[bool], list[bool]]:
+    """``_holds`` for the claims CLAIMS[i], i in ``which`` (what a worker process is sent)."""
+    return _holds(name, [CLAIMS[i] for i in which])
 
 
 def sweep(n: int, claims=CLAIMS, workers: int | None = None) -> list[tuple[Claim, int, int]]:
@@ -1108,12 +1082,7 @@ def sweep(n: int, claims=CLAIMS, workers: int | None = None) -> list[tuple[Claim
         with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
             results = list(pool.map(_holds_in, names, [which] * n))
     else:
-        results = []
-        for name in names:
-            from labkit.term import parse_term
-            term = parse_term(name)
-            redrawn, _ = choose_redraws(term, claims)
-            results.append(([c.holds(term) for c in claims], [c.holds(redrawn) for c in claims]))
+        results = [_holds(name, claims) for name in names]
     raw = np.sum([r for r, _ in results], axis=0)
     fixed = np.sum([f for _, f in results], axis=0)
     return [(c, int(raw[k]), int(fixed[k])) for k, c in enumerate(claims)]

@@ -80,7 +80,7 @@ def test_the_chapter1_3_5_claims_see_the_worlds_the_labs_draw():
     ref = load_reference("ch05_cql")
     seeds = claims._ch05_seeds(term)
     for (s, g), log, guess in zip(seeds, ref["logs"], ref["guesses"]):
-        mine = claims.ch05_log(s)
+        mine = cql.gridworld_dataset(seed=s)   # the log claims.ch05_world draws for this seed
         assert mine.keys() == log.keys() and all(np.array_equal(mine[k], log[k]) and mine[k].dtype == log[k].dtype
                                                   for k in log)
         np.testing.assert_array_equal(cql.initial_guesses(seed=g), guess)
@@ -95,11 +95,6 @@ def test_the_chapter1_3_5_claims_see_the_worlds_the_labs_draw():
     for key in ("naive", "cql"):
         np.testing.assert_allclose(world["pessimism"][key], ref["pessimism"][key], rtol=1e-9, err_msg=key)
     np.testing.assert_array_equal(world["pessimism"]["cql_clamped"], ref["pessimism"]["cql_clamped"])
-    # the faster logger is labkit's on other terms' seeds too
-    for name in claims.sample_terms(3):
-        for s, _ in claims._ch05_seeds(parse_term(name)):
-            mine, theirs = claims.ch05_log(s), cql.gridworld_dataset(seed=s)
-            assert all(np.array_equal(mine[k], theirs[k]) for k in theirs), (name, s)
 
 
 def test_the_chapter9_claims_see_the_world_the_lab_draws():
