@@ -6,7 +6,7 @@ import os
 import signal
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import nbformat
@@ -73,10 +73,76 @@ def _kill(km: AsyncKernelManager) -> None:
     """Kill the kernel (the bwrap sandbox, with everything in it) right now."""
     process = getattr(getattr(km, "provisioner", None), "process", None)
     if process is not None and process.poll() is None:
+        kill_tree(process.pid)
+
+
+def alive(kernel: "Kernel") -> bool:
+    """Whether the kernel's process (the sandbox) still runs."""
+    process = getattr(getattr(kernel.km, "provisioner", None), "process", None)
+    return process is not None and process.poll() is None
+
+
+def _children() -> dict[int, list[int]]:
+    """Every process's children, from /proc (Linux; {} elsewhere)."""
+    kids: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
-            os.killpg(process.pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError, OSError):
-            process.kill()
+            text = stat.read_text()
+        except OSError:
+            continue
+        ppid = int(text[text.rindex(")") + 2:].split()[1])      # the name may hold spaces and ")"
+        kids.setdefault(ppid, []).append(int(stat.parent.name))
+    return kids
+
+
+def _started(pid: int) -> int | None:
+    """The start time of ``pid`` (clock ticks since boot), None if it is gone: with the pid it
+    names one process, never a later one that reuses the pid."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = text[text.rindex(")") + 2:].split()
+    return None if fields[0] == "Z" else int(fields[19])
+
+
+def _tree(pid: int) -> list[tuple[int, int]]:
+    """[(pid, start time)] of ``pid`` and every process below it."""
+    kids, tree = _children(), [pid]
+    for p in tree:
+        tree += kids.get(p, [])
+    return [(p, t) for p in tree if (t := _started(p)) is not None]
+
+
+def kill_tree(pid: int) -> None:
+    """SIGKILL ``pid``, its process group and every process below it.
+
+    Killing the outer bwrap alone is not enough: the sandbox's init (the inner bwrap) runs in
+    a session of its own and dies with its parent only through PR_SET_PDEATHSIG, which a kill
+    during its set-up can miss; it then lives on under pid 1 with an idle kernel. So the tree
+    is frozen first (a stopped process cannot fork), read from /proc, and killed whole."""
+    frozen: set[int] = set()
+    todo = {pid}
+    for _ in range(4):                 # a fork in flight at one stop shows up in the next round
+        for p in todo:
+            try:
+                os.kill(p, signal.SIGSTOP)
+                frozen.add(p)
+            except OSError:
+                pass
+        kids = _children()
+        todo = {c for p in frozen for c in kids.get(p, ())} - frozen
+        if not todo:
+            break
+    for p in frozen:
+        try:
+            os.kill(p, signal.SIGKILL)
+        except OSError:
+            pass
+    try:
+        os.killpg(pid, signal.SIGKILL)
+    except OSError:
+        pass
 
 
 # Heavy modules a fresh kernel may import before the student's notebook arrives, when the
@@ -92,6 +158,7 @@ class Kernel:
     km: AsyncKernelManager
     kc: object = None                 # the started, ready client; None if the start failed
     error: str = ""                   # why it failed to start
+    tree: list = field(default_factory=list)   # [(pid, start time)] of the sandbox once ready
 
 
 async def start_kernel(sandbox: Sandbox, mpl_cache: Path | None = None, warm: tuple = ()) -> Kernel:
@@ -118,6 +185,7 @@ async def start_kernel(sandbox: Sandbox, mpl_cache: Path | None = None, warm: tu
             while (await kc.get_shell_msg(timeout=60))["parent_header"].get("msg_id") != msg_id:
                 pass
         kernel.kc = kc
+        kernel.tree = _tree(km.provisioner.process.pid)
     except Exception as err:
         kernel.error = f"the kernel failed to start: {type(err).__name__}: {err}"[:300]
     return kernel
@@ -126,6 +194,12 @@ async def start_kernel(sandbox: Sandbox, mpl_cache: Path | None = None, warm: tu
 def close_kernel(kernel: Kernel) -> None:
     """Kill the kernel and stop its client; its sandbox folder is the caller's to remove."""
     _kill(kernel.km)
+    for pid, started in kernel.tree:       # in case the sandbox's init outlived its bwrap
+        if _started(pid) == started:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
     if kernel.kc is not None:
         try:
             kernel.kc.stop_channels()

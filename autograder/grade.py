@@ -74,6 +74,7 @@ class KernelPool:
         self.loop = asyncio.new_event_loop()
         threading.Thread(target=self.loop.run_forever, name="orl-kernels", daemon=True).start()
         self.spare = None                  # (job key, task -> (Kernel, root), idle timer)
+        self.started = []                  # every kernel this worker started: none outlives it
         # A pool worker leaves through multiprocessing's exit path, a Dask worker through atexit.
         multiprocessing.util.Finalize(self, self.close, exitpriority=10)
         import atexit
@@ -93,7 +94,10 @@ class KernelPool:
         root = Path(tempfile.mkdtemp(prefix="orl-grade-"))
         sandbox = Sandbox(scratch=root / "job", data_dir=Path(job["data_dir"]), labs_dir=Path(job["labs_dir"]),
                           seed=job["seed"], limits=Limits(**job["limits"]), sandboxed=job["sandboxed"])
-        return await start_kernel(sandbox, _mpl_cache(), tuple(job.get("warm", ()))), root
+        kernel = await start_kernel(sandbox, _mpl_cache(), tuple(job.get("warm", ())))
+        from autograder.execute import alive
+        self.started = [k for k in self.started if alive(k)] + [kernel]
+        return kernel, root
 
     async def _run(self, job: dict):
         import asyncio
@@ -141,6 +145,11 @@ class KernelPool:
             asyncio.run_coroutine_threadsafe(stop(), self.loop).result(70)
         except Exception:
             pass
+        from autograder.execute import alive, close_kernel
+        for kernel in self.started:
+            if alive(kernel):
+                close_kernel(kernel)
+        self.started = []
 
 
 def _release(kernel, root: Path) -> None:

@@ -187,7 +187,8 @@ class Sandbox:
                           labs=self.labs_dir, data=self.data_dir, mpl_cache=mpl_cache)
         # bubblewrap clears the environment and sets the kernel's own: this env is bwrap's only.
         # interrupt_mode message: SIGINT sent to bwrap would never reach the kernel inside it
-        return {"argv": argv, "env": {"PATH": "/usr/bin:/bin"}, "display_name": "course grader sandbox",
+        return {"argv": argv, "env": {"PATH": "/usr/bin:/bin", "ORL_GRADER_PID": str(os.getpid())},
+                "display_name": "course grader sandbox",
                 "language": "python", "interrupt_mode": "message"}
 
 
@@ -440,7 +441,12 @@ def bwrap_argv(kernel: list[str], env: dict, limits: Limits, boot: Path, ipc: Pa
 # It also gives the kernel its own copy of the connection file, naming the sockets by their
 # path inside the sandbox (/run/orl/...): no host path enters the kernel's files.
 LAUNCH = r'''
-import json, os, sys
+import ctypes, json, os, sys
+# Die with the grader's worker (PR_SET_PDEATHSIG survives the exec into bwrap): a worker that
+# is killed or times out at its exit leaves no sandbox behind. Gone already: stop here.
+ctypes.CDLL(None, use_errno=True).prctl(1, 9, 0, 0, 0)
+if os.getppid() != int(os.environ.pop("ORL_GRADER_PID", "") or os.getppid()):
+    os._exit(1)
 fd = os.open(sys.argv[1], os.O_RDONLY)
 os.set_inheritable(fd, True)
 argv = [a.replace("{seccomp_fd}", str(fd)) for a in sys.argv[3:]]

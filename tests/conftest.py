@@ -151,3 +151,60 @@ def assert_loses_exactly(graded: dict, student: str, todo: str) -> None:
     ref, got = graded["reference"], graded[student]
     own = sum(v for c, v in cells(ref).items() if c.split("_")[0] == todo)
     assert own > 0 and float(ref["total"]) - float(got["total"]) == pytest.approx(own), json.dumps(got)
+
+
+# --- no sandboxed kernel outlives the suite ----------------------------------------------
+# A grading run that loses track of a kernel (its sandbox's init reparented to pid 1, an idle
+# kernel under it) costs a TA memory on every batch. The suite counts such orphans started
+# during this run and fails if any is left when it ends.
+
+def _stat(pid) -> tuple[str, int, int] | None:
+    """(name, parent pid, start time) of a process, None once it is gone or a zombie."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = text[text.rindex(")") + 2:].split()
+    return None if fields[0] == "Z" else (text[text.index("(") + 1:text.rindex(")")], int(fields[1]), int(fields[19]))
+
+
+def orphaned_sandbox_kernels(since: int) -> list[int]:
+    """Kernels started after ``since`` whose only ancestors are bubblewrap processes (none of
+    the grader's own processes is alive above them)."""
+    found = []
+    for proc in Path("/proc").glob("[0-9]*"):
+        try:
+            if b"ipykernel_launcher" not in (proc / "cmdline").read_bytes():
+                continue
+        except OSError:
+            continue
+        me = _stat(proc.name)
+        if me is None or me[2] < since:
+            continue
+        parent, bwraps = me[1], 0
+        while parent > 1 and (up := _stat(parent)) is not None and up[0] == "bwrap":
+            parent, bwraps = up[1], bwraps + 1
+        if bwraps and parent <= 1:
+            found.append(int(proc.name))
+    return found
+
+
+def pytest_sessionfinish(session, exitstatus):
+    me = _stat(os.getpid())
+    if me is None or not Path("/proc").is_dir():
+        return
+    deadline = time.time() + 15          # a kernel killed in the last test may still be dying
+    while (left := orphaned_sandbox_kernels(me[2])) and time.time() < deadline:
+        time.sleep(0.5)
+    if left:
+        import signal
+        reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+        if reporter:
+            reporter.write_line(f"FAILED: {len(left)} sandboxed kernel(s) outlived the grading runs of this "
+                                f"suite (pids {left}); killed now", red=True)
+        for pid in left:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+        session.exitstatus = 1

@@ -448,3 +448,104 @@ def test_a_kernel_started_ahead_and_never_used_is_removed_at_exit(tmp_path):
     assert f"LEFT {before + 1}" in run.stdout, run.stdout
     # ... and at exit it is gone
     assert len(list(Path(tempfile.gettempdir()).glob("orl-grade-*"))) == before
+
+
+def _gone(pids, seconds: float = 15.0) -> set[int]:
+    """The pids of ``pids`` still running (zombies count as gone) after up to ``seconds``."""
+    import time
+    deadline = time.time() + seconds
+    while True:
+        left = set()
+        for pid in pids:
+            try:
+                if Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z":
+                    left.add(pid)
+            except OSError:
+                pass
+        if not left or time.time() > deadline:
+            return left
+        time.sleep(0.2)
+
+
+def test_killing_a_kernel_kills_what_runs_in_a_session_of_its_own(tmp_path):
+    """The sandbox's init runs in a session of its own (bwrap --new-session): killing the
+    kernel's process group alone misses it. kill_tree freezes and kills the whole tree."""
+    from autograder.execute import kill_tree
+    code = ("import os, sys, time\n"
+            "if os.fork() == 0:\n    os.setsid()\n    print(os.getpid(), flush=True)\n    time.sleep(600)\n"
+            "time.sleep(600)\n")
+    parent = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
+                              start_new_session=True)
+    child = int(parent.stdout.readline())
+    try:
+        kill_tree(parent.pid)
+        parent.wait(10)
+        assert not _gone([child]), "the child in its own session survived kill_tree"
+    finally:
+        for pid in (child, parent.pid):
+            try:
+                os.kill(pid, 9)
+            except OSError:
+                pass
+
+
+def test_a_sandbox_dies_with_the_worker_that_started_it(tmp_path):
+    """A worker killed outright (SIGKILL: no atexit, no finaliser) leaves no sandbox behind:
+    its kernels die with it (PR_SET_PDEATHSIG, set before the exec into bwrap)."""
+    code = ("import asyncio, sys\nfrom pathlib import Path\n"
+            "from autograder.sandbox import Sandbox\nfrom autograder.execute import start_kernel, _children\n"
+            "k = asyncio.run(start_kernel(Sandbox(scratch=Path(sys.argv[1]))))\n"
+            "assert k.kc is not None, k.error\n"
+            "pid = k.km.provisioner.process.pid\ntree, kids = [pid], _children()\n"
+            "for p in tree:\n    tree += kids.get(p, [])\n"
+            "print(*tree, flush=True)\nimport time; time.sleep(600)\n")
+    worker = subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "job")], cwd=REPO,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = worker.stdout.readline()
+    tree = [int(p) for p in line.split()]
+    try:
+        assert len(tree) >= 3, f"expected bwrap, its init and the kernel, got {line!r}: {worker.stderr.read()[-2000:] if not line else ''}"
+        worker.kill()
+        worker.wait(10)
+        assert not _gone(tree), "a sandbox process outlived its worker"
+    finally:
+        worker.kill()
+        for pid in tree:
+            try:
+                os.kill(pid, 9)
+            except OSError:
+                pass
+
+
+def test_the_suite_notices_an_orphaned_sandbox_kernel(tmp_path):
+    """The suite's end-of-run guard (conftest.orphaned_sandbox_kernels) finds a kernel whose
+    bwrap lost its parent, and not a kernel whose grader is alive."""
+    from conftest import _stat, orphaned_sandbox_kernels
+    (tmp_path / "bwrap").symlink_to(sys.executable)        # the process is named after the link
+    kernel = (f"import os, time\nif os.fork() == 0:\n    os.execv({sys.executable!r}, [{sys.executable!r}, '-c', "
+              "'import time; time.sleep(600)', 'ipykernel_launcher'])\ntime.sleep(600)\n")
+    since = _stat(os.getpid())[2]
+    live = subprocess.Popen([str(tmp_path / "bwrap"), "-c", kernel])
+    orphan = subprocess.run(["sh", "-c", f"'{tmp_path / 'bwrap'}' -c \"$0\" >/dev/null 2>&1 & echo $!", kernel],
+                            capture_output=True, text=True).stdout.split()
+    try:
+        import time
+        deadline, found = time.time() + 10, []
+        while time.time() < deadline and len(found) < 2:
+            time.sleep(0.2)
+            found = [p for p in Path("/proc").glob("[0-9]*")
+                     if (s := _stat(p.name)) and s[1] in (live.pid, int(orphan[0]))]
+        assert len(found) == 2, "the test's two kernels did not start"
+        if _stat(orphan[0])[1] != 1:
+            pytest.skip("orphans go to a subreaper here, not to pid 1: the guard looks for pid 1")
+        orphans = orphaned_sandbox_kernels(since)
+        assert [p for p in orphans if _stat(p)[1] == int(orphan[0])], "the orphan was not noticed"
+        assert not [p for p in orphans if _stat(p)[1] == live.pid], "a kernel with a live grader was called orphaned"
+    finally:
+        for pid in [live.pid, int(orphan[0])] + [int(p.name) for p in Path("/proc").glob("[0-9]*")
+                                                if (s := _stat(p.name)) and s[1] in (live.pid, int(orphan[0]))]:
+            try:
+                os.kill(pid, 9)
+            except OSError:
+                pass
+        live.wait()
