@@ -29,6 +29,7 @@ class Claim:
     text: str                       # the statement, as a student reads it
     salts: tuple[str, ...]          # the term parameters its world is drawn from
     holds: Callable[[object], bool]  # term -> True if the statement is true in that term
+    trained: str = ""               # the trained artefact (labkit.datasets.TRAINED) it needs, if any
 
 
 # --- Chapter 0: the runaway bandit -------------------------------------------------------
@@ -728,6 +729,174 @@ def ch06_properties(term) -> bool:
     return True
 
 
+# --- Chapter 6: stitching on the dock grid ----------------------------------------------
+# The world exactly as the lab's cells "grid_data" and "grid_run" draw it: GRID_SEEDS, 10
+# seeds of term_rng("ch06-grid-seeds").choice(10_000, replace=False), the logs
+# iql.dock_grid_dataset(seed), GRID_ITERS = 40 iterations of tabular IQL from Q = 0 (GAMMA 0.9),
+# the AWR policy (BETA 10, weights clipped at W_MAX 100) and cloning (the same extraction with
+# beta = 0, on the tau = 0.9 run), each rolled out greedily for GRID_STEPS = 40 steps from every
+# start (the setup cell's greedy_walk, in DockGridEnv: the goal and the dock end a walk). The
+# lab's TODOs 2-4 (expectile, iql_update, awr_weights / awr_policy) are written here again,
+# float for float: the value step runs the reference's reweighted-means loop for all states at
+# once, each state's sample a row in its own order (rows of one length are summed together, as
+# numpy sums one row), so ties in the policy's argmax break as in the notebook.
+# The fantasy table of "ch06-fantasy" is not a parameter: IQL never reads Q off the data (the
+# lab's q6_instrument shows the result is identical under other fantasies), so it cannot change
+# these numbers, and redrawing it could never repair a failing draw.
+CH06_GRID_LOGS, CH06_GRID_ITERS, CH06_GRID_STEPS, CH06_GAMMA = 10, 40, 40, 0.9
+CH06_TAU, CH06_TAU_SARSA, CH06_BETA, CH06_W_MAX = 0.9, 0.5, 10.0, 100.0   # iql.TAU, BETA, W_MAX
+CH06_EXPECTILE_ITERS = 100                                                # expectile's max_iters
+
+
+def _ch06_grid_seeds(term) -> tuple[int, ...]:
+    from labkit.term import term_rng
+    rng = term_rng("ch06-grid-seeds", term)
+    return tuple(int(s) for s in rng.choice(10_000, size=CH06_GRID_LOGS, replace=False))
+
+
+@lru_cache(maxsize=4096)
+def _ch06_log(seed: int) -> dict:
+    """One dock-grid log and what every value step reuses: its logged states as rows of
+    transition indices (in log order), the rows sorted by length into blocks."""
+    from labkit import iql, support_mask
+    env = iql.DockGridEnv()
+    data = iql.dock_grid_dataset(seed=seed)
+    obs, act = data["observations"], data["actions"]
+    S, A = env.n_states, 4
+    states = np.unique(obs)
+    members = [np.flatnonzero(obs == s) for s in states]                       # the reference's obs == s
+    order = sorted(range(len(states)), key=lambda i: len(members[i]))
+    lengths = np.array([len(members[i]) for i in order])
+    rows = np.zeros((len(order), lengths.max()), dtype=np.int64)
+    for r, i in enumerate(order):
+        rows[r, :lengths[r]] = members[i]
+    edges = np.flatnonzero(np.diff(np.r_[-1, lengths, -1]))
+    visits = np.zeros((S, A))
+    np.add.at(visits, (obs, act), 1.0)
+    return {"data": data, "env": env, "logged": support_mask(obs, act, S, A), "visits": visits,
+            "states": states[order], "rows": rows, "pad": np.arange(rows.shape[1]) >= lengths[:, None],
+            "blocks": tuple((int(a), int(b), int(lengths[a])) for a, b in zip(edges[:-1], edges[1:]))}
+
+
+def ch06_row_expectiles(x_rows, pad, blocks, tau: float) -> np.ndarray:
+    """(R,) TODO 2's expectile (from the mean, reweighted means until the set above stops
+    changing, at most 100 steps) of every row of x_rows (R, L), row r being x_rows[r, :n_r]
+    (``pad`` marks the rest); ``blocks``: (first row, end row, n) of the rows of one length.
+
+    A row whose set above returns to the one of two steps before would alternate between two
+    means until the last step (it happens on constant samples, where (w x) / w rounds off x
+    by an ulp): it ends at once, at the mean the 100th step would give."""
+    def row_sums(m):
+        return np.concatenate([m[a:b, :n].sum(axis=1) for a, b, n in blocks])
+
+    m = np.concatenate([x_rows[a:b, :n].mean(axis=1) for a, b, n in blocks])
+    above, before, active = x_rows > m[:, None], None, np.ones(len(m), dtype=bool)
+    for k in range(1, CH06_EXPECTILE_ITERS + 1):
+        w = np.where(above, tau, 1.0 - tau)
+        m_last, m = m, np.where(active, row_sums(w * x_rows) / row_sums(w), m)
+        now = x_rows > m[:, None]
+        done = active & np.all((now == above) | pad, axis=1)
+        if before is not None:
+            cycle = active & ~done & np.all((now == before) | pad, axis=1)
+            if (CH06_EXPECTILE_ITERS - k) % 2:
+                m = np.where(cycle, m_last, m)
+            done |= cycle
+        active &= ~done
+        if not active.any():
+            break
+        before, above = above, np.where(active[:, None], now, above)
+    return m
+
+
+def ch06_iql_update(log: dict, q_table, tau: float, gamma: float = CH06_GAMMA):
+    """TODO 3 (iql_update): (v (S,), q_new (S, A)), reading q_table at the logged pairs only."""
+    data, (S, A) = log["data"], log["visits"].shape
+    obs, act = data["observations"], data["actions"]
+    q_logged = q_table[obs, act]
+    v = np.zeros(S)
+    v[log["states"]] = ch06_row_expectiles(q_logged[log["rows"]], log["pad"], log["blocks"], tau)
+    bootstrap = np.where(data["terminals"], 0.0, v[data["next_observations"]])
+    targets = np.asarray(data["rewards"], dtype=float) + gamma * bootstrap
+    sums = np.zeros((S, A))
+    np.add.at(sums, (obs, act), targets)
+    return v, np.divide(sums, log["visits"], out=np.zeros_like(sums), where=log["visits"] > 0)
+
+
+def ch06_run_iql(log: dict, tau: float, n_iters: int = CH06_GRID_ITERS):
+    """Cell "run_iql": (q_table, v) after n_iters updates from Q = 0 on the logged pairs (Q off
+    the data is never read, so 0 stands for any fantasy). A table that no longer changes stops
+    the loop early: every later pass would repeat it bit for bit."""
+    q_table = np.zeros(log["visits"].shape)
+    for it in range(n_iters + 1):
+        v, q_new = ch06_iql_update(log, q_table, tau)
+        if it == n_iters:
+            break
+        updated = np.where(log["logged"], q_new, q_table)
+        if np.array_equal(updated, q_table):
+            break
+        q_table = updated
+    return q_table, v
+
+
+def ch06_awr_policy(log: dict, q_table, v, beta: float, w_max: float = CH06_W_MAX) -> np.ndarray:
+    """Cell "run_iql"'s iql_policy with TODO 4: the greedy action (S,) of the AWR policy."""
+    data, (S, A) = log["data"], log["visits"].shape
+    obs, act = data["observations"], data["actions"]
+    w = np.minimum(np.exp(beta * (q_table[obs, act] - v[obs])), w_max)
+    mass = np.zeros((S, A))
+    np.add.at(mass, (obs, act), w)
+    total = mass.sum(axis=1, keepdims=True)
+    return np.where(total > 0, mass / np.where(total > 0, total, 1.0), 1.0 / A).argmax(axis=1)
+
+
+def ch06_reaches(env, policy, start: int, max_steps: int = CH06_GRID_STEPS) -> bool:
+    """The setup cell's greedy_walk ends at the goal: the walk stops at the goal, at the dock
+    (which also ends the episode) or after max_steps (and the env's truncation)."""
+    s = int(start)
+    for _ in range(min(max_steps, env.max_steps)):
+        s = int(env.next_state[s, policy[s]])
+        if s == env.goal:
+            return True
+        if s in env.docks:
+            return False
+    return False
+
+
+@lru_cache(maxsize=8192)
+def _ch06_run(seed: int, tau: float) -> tuple[np.ndarray, np.ndarray]:
+    return ch06_run_iql(_ch06_log(seed), tau)
+
+
+@lru_cache(maxsize=8192)
+def _ch06_log_success(seed: int, tau: float, beta: float = CH06_BETA) -> tuple[bool, ...]:
+    """From each start cell: does the AWR policy (temperature ``beta``) of the IQL run at
+    ``tau`` reach the goal?"""
+    log = _ch06_log(seed)
+    policy = ch06_awr_policy(log, *_ch06_run(seed, tau), beta)
+    return tuple(ch06_reaches(log["env"], policy, s) for s in log["env"].starts)
+
+
+def ch06_grid_success(term, taus=(CH06_TAU_SARSA, CH06_TAU)) -> tuple[np.ndarray, np.ndarray]:
+    """Cell "grid_run"'s (bc_success (10, 3), iql_success (len(taus), 10, 3)) of 0/1; cloning is
+    the beta = 0 extraction of the tau = 0.9 run, as in the cell."""
+    seeds = _ch06_grid_seeds(term)
+    bc = np.array([_ch06_log_success(s, CH06_TAU, 0.0) for s in seeds], float)
+    return bc, np.array([[_ch06_log_success(s, t) for s in seeds] for t in taus], float)
+
+
+def ch06_q7_grid(bc, iql_high, iql_sarsa) -> bool:
+    """The three asserts of cell "q7_grid" on (bc_success, iql_success at tau = 0.9, at 0.5)."""
+    return bool(iql_high.mean() >= 0.9 and bc.mean() <= 0.1 and iql_high.mean() > iql_sarsa.mean())
+
+
+def ch06_grid_stitches(term) -> bool:
+    """Cell "q7_grid" (visible check): over the ten dock-grid logs IQL (tau = 0.9) reaches the
+    goal from at least 90% of the starts, cloning from at most 10%, and tau = 0.9 beats the
+    SARSA-style tau = 0.5."""
+    bc, (sarsa, high) = ch06_grid_success(term)
+    return ch06_q7_grid(bc, high, sarsa)
+
+
 # --- Chapter 7: the showcase ------------------------------------------------------------
 # The lab's world (labkit.showcase.make_world) must tempt its value model out of the data:
 # with an endless log, the model's peak lies at a dose never logged in at least 2 groups.
@@ -755,6 +924,203 @@ def ch07_tempted_contexts(world, ridge=None) -> np.ndarray:
 def ch07_world_tempts(term) -> bool:
     from labkit import showcase
     return int(ch07_tempted_contexts(showcase.make_world(term)).sum()) >= CH07_MIN_TEMPTED
+
+
+# --- Chapter 7: the lecture's assertion on ten logs --------------------------------------
+# The world exactly as the lab's cells "world" and "seeds_run" draw it: showcase.make_world,
+# i.e. DoseBandit.random(term_rng("ch07-world")) with log_seed term_seed("ch07-log"), and its
+# logs collect_log(LOG_SIZE, seed) for SEEDS 0 ... 9. The ridge value model (TODO 1), the
+# greedy and the support-constrained policy (TODOs 2, 3), the scoring (TODO 4) and
+# compare_policies (TODO 5) are written here again, op for op as the reference.
+CH07_SEEDS = np.arange(10)      # cell "seeds_run"
+
+
+def _ch07_seeds(term) -> tuple[int, int]:
+    from labkit.term import term_seed
+    return term_seed("ch07-world", term), term_seed("ch07-log", term)
+
+
+def ch07_greedy(q_hat, log) -> np.ndarray:
+    """TODO 2: the argmax of the model over all actions (the log is not used)."""
+    return np.argmax(q_hat, axis=1)
+
+
+def ch07_constrained(q_hat, log) -> np.ndarray:
+    """TODO 3: the argmax of the model over the actions logged in each context."""
+    covered = np.zeros(q_hat.shape, dtype=bool)
+    covered[log["observations"], log["actions"]] = True
+    return np.argmax(np.where(covered, q_hat, -np.inf), axis=1)
+
+
+def ch07_compare(log, true_reward, context_probs, ridge, greedy=ch07_greedy) -> np.ndarray:
+    """TODO 5 (with TODOs 1 and 4): [[J-hat(greedy), J(greedy)], [J-hat(constrained), J(constrained)]]."""
+    from labkit import showcase
+    X, A = true_reward.shape
+    phi = showcase.features(log["observations"], log["actions"])
+    w = np.linalg.solve(phi.T @ phi + ridge * np.eye(phi.shape[1]), phi.T @ np.asarray(log["rewards"], dtype=float))
+    contexts, actions = np.meshgrid(np.arange(X), np.arange(A), indexing="ij")
+    q_hat = showcase.features(contexts, actions) @ w
+    value = lambda pi, table: float(np.sum(context_probs * table[np.arange(len(pi)), pi]))
+    return np.array([[value(pi, q_hat), value(pi, true_reward)]
+                     for pi in (greedy(q_hat, log), ch07_constrained(q_hat, log))])
+
+
+@lru_cache(maxsize=4096)
+def _ch07_results(world_seed: int, log_seed: int) -> np.ndarray:
+    """Cell "seeds_run"'s results (10, 2, 2) for the world of these seeds."""
+    from labkit import showcase
+    world = showcase.DoseBandit.random(np.random.default_rng(world_seed), log_seed=log_seed)   # = make_world
+    return np.array([ch07_compare(world.collect_log(n=showcase.LOG_SIZE, seed=int(s)), world.true_reward,
+                                  world.context_probs, showcase.RIDGE) for s in CH07_SEEDS])
+
+
+def ch07_results(term) -> np.ndarray:
+    return _ch07_results(*_ch07_seeds(term))
+
+
+def ch07_q6_assertion(results) -> bool:
+    """The three asserts of cell "q6_assertion" on results (S, 2, 2)."""
+    return bool(np.all(results[:, 0, 0] >= results[:, 1, 0] - 1e-9) and np.all(results[:, 0, 0] > results[:, 1, 0])
+                and np.all(results[:, 1, 1] > results[:, 0, 1]))
+
+
+def ch07_ten_logs(term) -> bool:
+    """Cell "q6_assertion" (visible check) and section 6: on each of the ten logs the greedy
+    policy's estimate is higher than the constrained one's, and its true reward lower."""
+    return ch07_q6_assertion(ch07_results(term))
+
+
+# --- Chapter 8: Diffuser ------------------------------------------------------------------
+# The world exactly as the lab's given cells draw it: the term's log and denoiser
+# (data/ch08_denoiser.npz, trained from the seed of "data:ch08_denoiser"; the lecture term
+# keeps TRAINED's own seed), the optimiser's N_OPT restarts (cell "optimiser"), N_PLANS plans
+# from the noise of term_rng("ch08-plans") (cell "plans_run"), the first N_GUIDED of them
+# guided at GUIDES' scales (cell "guided_run"). The lab's TODOs (reverse step, inpainting
+# sampler, guided step) are written here again. The network is trained once per term and
+# kept in the term's trained cache, where `build --term` finds it.
+CH08_OPT, CH08_PLANS, CH08_GUIDED = 10, 40, 12
+CH08_GENTLE, CH08_STRONG = 0.05, 2.0
+CH08_MARGIN = 0.5             # q5_rates: the diffuser's rates beat the optimiser's by this much
+
+
+def _ch08_seed(term) -> int:
+    from labkit.datasets import TRAINED
+    from labkit.term import term_seed
+    return term_seed("data:ch08_denoiser", term) if term.seed else TRAINED["ch08_denoiser"][1]["seed"]
+
+
+class NotTrained(Exception):
+    """A trained claim's network is not built for the term, and training was not asked for."""
+
+
+TRAIN = True     # False: a trained claim whose network is not built raises NotTrained (see sweep)
+
+
+def ch08_checkpoint(term) -> dict:
+    """The term's trained denoiser checkpoint: data/'s when it was built for this term, seed
+    and version (what the labs load), else the term's trained cache's, else trained now
+    (about a minute) and kept in that cache."""
+    import json
+    from autograder.course import DATA
+    from autograder.terms import trained_cache
+    from labkit import datasets
+    name = "ch08_denoiser"
+    expected = datasets.expected_entry(name, term)
+    for cache in (DATA, trained_cache(term)):
+        manifest_path = cache / "manifest.json"
+        manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
+        if datasets._reusable(name, cache, manifest, expected):
+            break
+    if not datasets._reusable(name, cache, manifest, expected):
+        if not TRAIN:
+            raise NotTrained(f"{name} of term {term.name}")
+        arrays = datasets.resolve(datasets.TRAINED[name][0])(**expected["kwargs"])
+        tmp = cache / f"{name}.npz.{os.getpid()}.tmp"
+        datasets.save_npz(tmp, arrays)
+        os.replace(tmp, cache / f"{name}.npz")
+        manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
+        manifest[f"{name}.npz"] = {"sha256": datasets.sha256(cache / f"{name}.npz"), **expected,
+                                   "built_with": datasets.machine_facts()}
+        tmp = cache / f"manifest.json.{os.getpid()}.tmp"
+        tmp.write_text(json.dumps(dict(sorted(manifest.items())), indent=2) + "\n")
+        os.replace(tmp, manifest_path)
+    with np.load(cache / f"{name}.npz") as npz:
+        return {k: npz[k] for k in npz.files}
+
+
+def ch08_plans(eps_model, noise_T, noise_z, scale: float = 0.0) -> np.ndarray:
+    """(N, H, 2) plans: the DDPM reverse chain from each x_T, start and goal inpainted after
+    every step, each step's mean moved by scale * sigma_t^2 * grad J(mu_t) (0: no guidance)."""
+    from labkit import diffuser
+    betas, alpha_bar = diffuser.cosine_schedule()
+    x = np.array(noise_T, dtype=float)                                          # (N, H, 2)
+    x[:, 0], x[:, -1] = diffuser.START, diffuser.GOAL
+    for t in range(len(betas) - 1, -1, -1):
+        ab_prev = 1.0 if t == 0 else alpha_bar[t - 1]
+        mean = (x - betas[t] / np.sqrt(1 - alpha_bar[t]) * eps_model(x, np.full(len(x), t))) / np.sqrt(1 - betas[t])
+        var = betas[t] * (1 - ab_prev) / (1 - alpha_bar[t])
+        if scale:
+            mean = mean + scale * var * np.array([diffuser.goal_return_grad(m) for m in mean])
+        x = mean + np.sqrt(var) * noise_z[:, t]
+        x[:, 0], x[:, -1] = diffuser.START, diffuser.GOAL
+    return x
+
+
+@lru_cache(maxsize=64)
+def _ch08_log(seed: int) -> dict:
+    """What the log alone decides: trips near both ends, the optimiser's plans and rates."""
+    from labkit import diffuser
+    trips = diffuser.make_trajectories(seed).astype(np.float32).astype(float)
+    near = lambda q: (np.linalg.norm(trips - q, axis=2) < diffuser.NEAR).any(axis=1)
+    W = diffuser.fit_dynamics(diffuser.transitions(trips))
+    plans = np.array([diffuser.optimise_plan(W, seed=s) for s in range(CH08_OPT)])
+    return {"near_both": int((near(diffuser.START) & near(diffuser.GOAL)).sum()), "plans": plans,
+            "rates": diffuser.score_plans(plans)}
+
+
+def ch08_log_fools_the_optimiser(term) -> bool:
+    """Cells "setup" and "optimiser": no logged trip passes near both the start and the goal;
+    the optimiser's plan has points inside the wall and, followed in the real maze, does not
+    reach the goal."""
+    from labkit import diffuser
+    log = _ch08_log(_ch08_seed(term))
+    plan = log["plans"][0]
+    return bool(log["near_both"] == 0 and diffuser.wall_fraction(plan) > 0 and not diffuser.reaches_goal(plan))
+
+
+@lru_cache(maxsize=64)
+def ch08_world(term) -> dict:
+    """The term's sampled plans, scored (trains the term's denoiser on first use)."""
+    from labkit import diffuser
+    from labkit.term import term_rng
+    eps_model = diffuser.load_denoiser(ch08_checkpoint(term))
+    rng = term_rng("ch08-plans", term)
+    H, T = diffuser.HORIZON, diffuser.N_DIFFUSION
+    noise_T, noise_z = rng.normal(size=(CH08_PLANS, H, 2)), rng.normal(size=(CH08_PLANS, T, H, 2))
+    plans = ch08_plans(eps_model, noise_T, noise_z)
+    k = CH08_GUIDED
+    guided = {s: ch08_plans(eps_model, noise_T[:k], noise_z[:k], s) for s in (CH08_GENTLE, CH08_STRONG)}
+    return {"rates": diffuser.score_plans(plans),
+            "guide": {0.0: diffuser.score_plans(plans[:k]), **{s: diffuser.score_plans(p) for s, p in guided.items()}},
+            "return": {s: float(np.mean([diffuser.goal_return(p) for p in ps]))
+                       for s, ps in ((0.0, plans[:k]), *guided.items())}}
+
+
+def ch08_diffuser_beats_optimiser(term) -> bool:
+    """Cell "q5_rates" (visible check): the sampled plans reach the goal and stay in free space
+    each at least CH08_MARGIN more often than the optimiser's restarts."""
+    mine, theirs = ch08_world(term)["rates"], _ch08_log(_ch08_seed(term))["rates"]
+    return all(mine[k] >= theirs[k] + CH08_MARGIN for k in ("reach", "free"))
+
+
+def ch08_guides(term) -> bool:
+    """Cell "guided_run", Question 2 and "What to remember": the gentle guide raises the goal
+    return J over no guide; the strong guide puts more plan points inside walls and fewer
+    plans in free space than no guide ("plans cut into the wall again")."""
+    world = ch08_world(term)
+    g, ret = world["guide"], world["return"]
+    return bool(ret[CH08_GENTLE] > ret[0.0] and g[CH08_STRONG]["in_wall"] > g[0.0]["in_wall"]
+                and g[CH08_STRONG]["free"] < g[0.0]["free"])
 
 
 # --- Chapter 9: the capstone -------------------------------------------------------------
@@ -1004,8 +1370,22 @@ CLAIMS = [
     Claim("ch06_iql", "on the three property samples the expectile climbs from the mean toward the max, "
           "within 1% of it at tau = 0.9999 (visible check q2b_properties)",
           ("ch06-expectile-samples",), ch06_properties),
+    Claim("ch06_iql", "on the ten dock-grid logs IQL (tau 0.9) reaches the goal from >= 90% of the starts, "
+          "cloning from <= 10%, and tau 0.9 beats the SARSA-style tau 0.5 (visible check q7_grid)",
+          ("ch06-grid-seeds",), ch06_grid_stitches),
     Claim("ch07_showcase", "the value model of an endless log peaks at a never-logged dose in at "
           "least 2 groups (the greedy and the constrained policy disagree)", ("ch07-world",), ch07_world_tempts),
+    Claim("ch07_showcase", "on the ten logs (seeds 0-9) the greedy policy promises more and the constrained "
+          "policy earns more true reward, on every log (visible check q6_assertion)",
+          ("ch07-log", "ch07-world"), ch07_ten_logs),
+    Claim("ch08_diffuser", "no logged trip passes near both the start and the goal; the optimiser's plan goes "
+          "through the wall and, followed, misses the goal", ("data:ch08_denoiser",), ch08_log_fools_the_optimiser),
+    Claim("ch08_diffuser", "plans sampled from the trained denoiser reach the goal and stay in free space each at "
+          "least 50 percentage points more often than the optimiser's (visible check q5_rates)",
+          ("data:ch08_denoiser", "ch08-plans"), ch08_diffuser_beats_optimiser, trained="ch08_denoiser"),
+    Claim("ch08_diffuser", "the gentle guide raises the goal return; the strong guide puts more points in walls "
+          "and fewer plans in free space than no guide", ("data:ch08_denoiser", "ch08-plans"), ch08_guides,
+          trained="ch08_denoiser"),
     Claim("ch09_capstone", "the maze log has no trajectory from S to G, and at J it turns to the dead end over "
           "1.5x as often as to G (so BC turns to D there)", ("data:ch09_maze",), ch09_log_stitches),
     Claim("ch09_capstone", "random never reaches G (-100); on the mean over 5 seeds BC < policy constraint < CQL "
@@ -1054,23 +1434,45 @@ def sample_terms(n: int) -> list[str]:
     return [f"{2027 + i // 2}-{('spring', 'fall')[i % 2]}" for i in range(n)]
 
 
-def _holds(name: str, claims) -> tuple[list[bool], list[bool]]:
-    """In the term ``name``: does each claim hold as first drawn, and after ``choose_redraws``?"""
+def _holds(name: str, claims, train: bool = True) -> tuple[list, list]:
+    """In the term ``name``: does each claim hold as first drawn, and after ``choose_redraws``?
+    A trained claim whose network is not built (and ``train`` is False) gives None, None."""
+    global TRAIN
     from labkit.term import parse_term
     term = parse_term(name)
-    redrawn, _ = choose_redraws(term, claims)
-    return [c.holds(term) for c in claims], [c.holds(redrawn) for c in claims]
+    untrained = [c for c in claims if not c.trained]
+    redrawn, _ = choose_redraws(term, untrained)
+    raw, fixed = {id(c): c.holds(term) for c in untrained}, {id(c): c.holds(redrawn) for c in untrained}
+    trained = [c for c in claims if c.trained]
+    if trained:
+        TRAIN, before = train, TRAIN
+        try:
+            try:
+                raw.update({id(c): c.holds(term) for c in trained})
+            except NotTrained:
+                raw.update({id(c): None for c in trained})
+            try:
+                final, _ = choose_redraws(redrawn, trained)
+                fixed.update({id(c): c.holds(final) for c in trained})
+            except NotTrained:
+                fixed.update({id(c): None for c in trained})
+        finally:
+            TRAIN = before
+    return [raw[id(c)] for c in claims], [fixed[id(c)] for c in claims]
 
 
-def _holds_in(name: str, which: tuple[int, ...]) -> tuple[list[bool], list[bool]]:
+def _holds_in(name: str, which: tuple[int, ...], train: bool = True) -> tuple[list, list]:
     """``_holds`` for the claims CLAIMS[i], i in ``which`` (what a worker process is sent)."""
-    return _holds(name, [CLAIMS[i] for i in which])
+    return _holds(name, [CLAIMS[i] for i in which], train)
 
 
-def sweep(n: int, claims=CLAIMS, workers: int | None = None) -> list[tuple[Claim, int, int]]:
-    """For each claim over ``n`` terms: (claim, terms where it holds as first drawn,
-    terms where it holds after ``choose_redraws``). The terms are independent, so claims
-    of CLAIMS are checked on ``workers`` processes (default: one per core, at most 2)."""
+def sweep(n: int, claims=CLAIMS, workers: int | None = None,
+          train: bool = True) -> list[tuple[Claim, int, int, int]]:
+    """For each claim over ``n`` terms: (claim, terms where it holds as first drawn, terms
+    where it holds after ``choose_redraws``, terms where it was checked). The terms are
+    independent, so claims of CLAIMS are checked on ``workers`` processes (default: one per
+    core, at most 2). A trained claim trains the term's network on first use (about a
+    minute, then cached); ``train=False`` checks it only where the network is built."""
     index = {id(c): i for i, c in enumerate(CLAIMS)}
     names = sample_terms(n)
     workers = min(2, os.cpu_count() or 1) if workers is None else workers
@@ -1080,9 +1482,11 @@ def sweep(n: int, claims=CLAIMS, workers: int | None = None) -> list[tuple[Claim
         which = tuple(index[id(c)] for c in claims)
         # spawn, not fork: the caller may hold torch's or BLAS's threads
         with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            results = list(pool.map(_holds_in, names, [which] * n))
+            results = list(pool.map(_holds_in, names, [which] * n, [train] * n))
     else:
-        results = [_holds(name, claims) for name in names]
-    raw = np.sum([r for r, _ in results], axis=0)
-    fixed = np.sum([f for _, f in results], axis=0)
-    return [(c, int(raw[k]), int(fixed[k])) for k, c in enumerate(claims)]
+        results = [_holds(name, claims, train) for name in names]
+    rows = []
+    for k, c in enumerate(claims):
+        raw, fixed = [r[k] for r, _ in results], [f[k] for _, f in results]
+        rows.append((c, sum(bool(x) for x in raw), sum(bool(x) for x in fixed), sum(x is not None for x in fixed)))
+    return rows

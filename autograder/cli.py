@@ -185,17 +185,26 @@ def cmd_terms(args) -> int:
     from autograder.claims import CLAIMS, sweep
     if args.n < 1:
         raise UsageError("--n must be at least 1")
+    trained = [c for c in CLAIMS if c.trained]
     print(f"{len(CLAIMS)} claims over {args.n} terms (2027-spring, 2027-fall, ...): "
-          "as first drawn -> after build's redraws")
+          "as first drawn -> after build's redraws"
+          + (f"; {len(trained)} need the term's trained denoiser: " + (
+              "training it where it is not built yet (about a minute per term, then cached)" if args.train else
+              "checked where it is built (`build --term`, or add --train to train the others)")
+             if trained else ""))
     try:
-        rows = sweep(args.n)
+        rows = sweep(args.n, train=args.train)
     except RuntimeError as err:
         raise UsageError(str(err)) from None
-    for claim, raw, fixed in rows:
-        print(f"{claim.lab:22s} {raw:4d} -> {fixed:4d} / {args.n}  {claim.text}")
-    broken = [c for c, _, fixed in rows if fixed < args.n]
-    print("terms check: every claim holds in every term after redraws" if not broken
-          else f"terms check: {len(broken)} claim(s) fail in some term")
+    for claim, raw, fixed, checked in rows:
+        print(f"{claim.lab:22s} {raw:4d} -> {fixed:4d} / {checked}  {claim.text}")
+    broken = [c for c, _, fixed, checked in rows if fixed < checked]
+    partial = [(c, checked) for c, _, _, checked in rows if checked < args.n]
+    print("terms check: every claim holds in every term after redraws" if not broken and not partial else
+          f"terms check: {len(broken)} claim(s) fail in some term" if broken else
+          f"terms check: every claim holds in every term where it was checked ({len(partial)} trained claim(s) "
+          f"in {min(k for _, k in partial)} of {args.n} terms: the others have no trained denoiser yet; "
+          "add --train to check them too)")
     return 1 if broken else 0
 
 
@@ -287,6 +296,9 @@ def main(argv=None) -> int:
     p = sub.add_parser("terms", help="check every lab's claims across terms (`terms check --n 50`)")
     p.add_argument("action", choices=["check"])
     p.add_argument("--n", type=int, default=50, help="how many terms to check (default: 50)")
+    p.add_argument("--train", action="store_true",
+                   help="train chapter 8's denoiser for every term that has none yet (about a minute each, "
+                        "kept in the term's trained cache)")
     p.set_defaults(func=cmd_terms)
     p = sub.add_parser("bundle", help="the student bundle (zip): labs, data, labkit, README, "
                                       "requirements; nothing from solutions/")

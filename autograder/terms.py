@@ -60,22 +60,37 @@ def set_term(name: str, data: Path = DATA, retrain: bool = False, log=None, then
 
     Returns one line per dataset: its new checksum and whether it changed.
     """
-    from autograder.claims import choose_redraws
+    from autograder.claims import CLAIMS, choose_redraws
     from labkit.term import LECTURE, TERM_FILE
     log = log or (lambda line: None)
-    term, redraws = choose_redraws(parse(name))
-    log(f"term {term.name}: " + (", ".join(f"{salt} redrawn {k}x" for salt, k in redraws.items())
-                                 + " so that every lab's claims hold" if redraws
-                                 else "every lab's claims hold as drawn"))
+    said = lambda redraws, which: (", ".join(f"{salt} redrawn {k}x" for salt, k in redraws.items())
+                                   + f" so that {which} hold" if redraws else f"{which} hold as drawn")
+    term, redraws = choose_redraws(parse(name), [c for c in CLAIMS if not c.trained])
+    log(f"term {term.name}: " + said(redraws, "every lab's claims"))
     data.mkdir(parents=True, exist_ok=True)
     stash(data)
     path = data / TERM_FILE
-    if term.name == LECTURE:
-        path.unlink(missing_ok=True)
-    else:
-        path.write_text(json.dumps({"term": term.name, **({"redraws": redraws} if redraws else {})}) + "\n")
+
+    def record(term) -> None:
+        if term.name == LECTURE:
+            path.unlink(missing_ok=True)
+        else:
+            redraws = dict(term.redraws)
+            path.write_text(json.dumps({"term": term.name, **({"redraws": redraws} if redraws else {})}) + "\n")
+    record(term)
     if then:
         then()
+    # The claims on a trained network (chapter 8's) need it trained: it is trained here, into
+    # the term's trained cache, and the datasets below reuse it. A lab's notebooks carry the
+    # term's name, not its redraws, so the labs built meanwhile stay valid.
+    from labkit.datasets import TRAINED
+    trained = [c for c in CLAIMS if c.trained in TRAINED]
+    if trained and term.seed:
+        log(f"term {term.name}: checking chapter 8's claims on its trained denoiser (training it first if "
+            "it is not built yet: about a minute on one core) ...")
+        term, more = choose_redraws(term, trained)
+        log(f"term {term.name}: " + said(more, "chapter 8's claims"))
+        record(term)
     return regenerate(data, term, retrain=retrain, log=log)
 
 

@@ -13,6 +13,7 @@ from conftest import REPO, load_reference
 
 LECTURE = parse_term("lecture")
 CH00 = [c for c in claims.CLAIMS if c.lab == "ch00_runaway_bandit"]
+UNTRAINED = [c for c in claims.CLAIMS if not c.trained]
 
 
 def test_every_claim_holds_in_the_lecture_term_as_drawn():
@@ -52,6 +53,14 @@ def test_the_chapter2_4_6_claims_see_the_worlds_the_labs_draw():
         np.testing.assert_array_equal(mine, theirs)
     curves = [claims.ch06_expectiles(x, ref["PROPERTY_TAUS"]) for x in ref["property_samples"].values()]
     np.testing.assert_allclose(curves, ref["property_curves"], rtol=1e-9, atol=1e-12)
+    # the dock grid's ten logs: claims.py's IQL and cloning reach the goal where the lab's do
+    assert list(claims._ch06_grid_seeds(term)) == list(ref["GRID_SEEDS"])
+    taus = ref["GRID_TAUS"]
+    bc, iql = claims.ch06_grid_success(term, taus)
+    np.testing.assert_array_equal(bc, ref["bc_success"])
+    np.testing.assert_array_equal(iql, ref["iql_success"])
+    ref = load_reference("ch07_showcase")
+    np.testing.assert_allclose(claims.ch07_results(term), ref["results"], rtol=1e-12, atol=1e-12)
 
 
 def test_the_chapter1_3_5_claims_see_the_worlds_the_labs_draw():
@@ -128,30 +137,53 @@ def test_the_chapter9_claims_see_the_world_the_lab_draws():
             == recorder.paths, name
 
 
+def test_the_chapter8_claims_see_the_world_the_lab_draws():
+    """claims.py samples chapter 8's plans again with code of its own (and the term's trained
+    denoiser): on the lecture term its plans' scores must be the reference notebook's."""
+    term = current()
+    ref = load_reference("ch08_diffuser")
+    assert (claims.CH08_OPT, claims.CH08_PLANS, claims.CH08_GUIDED) == (ref["N_OPT"], ref["N_PLANS"], ref["N_GUIDED"])
+    assert {"gentle guide": claims.CH08_GENTLE, "strong guide": claims.CH08_STRONG} == ref["GUIDES"]
+    log = claims._ch08_log(claims._ch08_seed(term))
+    np.testing.assert_allclose(log["plans"], ref["optimiser_plans"], rtol=1e-12)
+    assert log["rates"] == ref["rates"]["optimiser"]
+    world = claims.ch08_world(term)
+    for key in ("reach", "free", "in_wall"):
+        assert world["rates"][key] == pytest.approx(ref["rates"]["diffuser"][key], abs=1e-12)
+        for scale, name in ((0.0, "no guide"), (claims.CH08_GENTLE, "gentle guide"), (claims.CH08_STRONG, "strong guide")):
+            assert world["guide"][scale][key] == pytest.approx(ref["guide_rates"][name][key], abs=1e-12), (name, key)
+    for scale, name in ((0.0, "no guide"), (claims.CH08_GENTLE, "gentle guide"), (claims.CH08_STRONG, "strong guide")):
+        # the claims run the float32 network on all plans at once, the lab on one plan at a time
+        assert world["return"][scale] == pytest.approx(ref["mean_return"][name], rel=1e-6), name
+
+
 @pytest.fixture(scope="module")
 def swept():
-    return claims.sweep(20)
+    return claims.sweep(20, train=False)
 
 
 def test_on_twenty_terms_every_claim_holds_after_the_builds_redraws(swept):
-    for claim, raw, fixed in swept:
-        print(f"{claim.lab} {raw:2d} -> {fixed:2d} / 20  {claim.text}")
-        assert fixed == 20, f"{claim.lab}: '{claim.text}' fails in {20 - fixed} of 20 terms even after redraws"
+    """Claims on a trained network are checked where it is built (no training here: see
+    test_instructor's term build for a term trained in the suite)."""
+    for claim, raw, fixed, checked in swept:
+        print(f"{claim.lab} {raw:2d} -> {fixed:2d} / {checked}  {claim.text}")
+        assert checked == 20 or claim.trained, f"{claim.lab}: '{claim.text}' was checked in {checked} of 20 terms"
+        assert fixed == checked, f"{claim.lab}: '{claim.text}' fails in {checked - fixed} of {checked} terms even after redraws"
 
 
 def test_the_redraw_is_needed_and_deterministic():
     """Some term's first draw breaks a chapter 0 claim (so the check can fail); its redraw
     is the same every time, holds every claim and is what the lab then reads."""
     broken = next(name for name in claims.sample_terms(50) if claims.failing(parse_term(name), CH00))
-    term, redraws = claims.choose_redraws(parse_term(broken))
-    assert redraws and claims.choose_redraws(parse_term(broken)) == (term, redraws)
-    assert claims.failing(term) == []
+    term, redraws = claims.choose_redraws(parse_term(broken), UNTRAINED)
+    assert redraws and claims.choose_redraws(parse_term(broken), UNTRAINED) == (term, redraws)
+    assert claims.failing(term, UNTRAINED) == []
     assert term_int("ch00-log", 0, 0, 10_000, term) != term_int("ch00-log", 0, 0, 10_000, parse_term(broken))
 
 
 def test_set_term_records_the_redraws_and_the_labs_read_them(tmp_path, monkeypatch):
     from autograder.terms import set_term
-    broken = next(name for name in claims.sample_terms(50) if claims.failing(parse_term(name)))
+    broken = next(name for name in claims.sample_terms(50) if claims.failing(parse_term(name), UNTRAINED))
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     data = tmp_path / "data"
     lines = []
@@ -160,9 +192,9 @@ def test_set_term_records_the_redraws_and_the_labs_read_them(tmp_path, monkeypat
     monkeypatch.setattr(datasets, "ARTEFACTS", dict(datasets.GENERATORS))
     set_term(broken, data, log=lines.append)
     saved = json.loads((data / "term.json").read_text())
-    assert saved["term"] == broken and saved["redraws"] == claims.choose_redraws(parse_term(broken))[1]
+    assert saved["term"] == broken and saved["redraws"] == claims.choose_redraws(parse_term(broken), UNTRAINED)[1]
     assert any("redrawn" in line for line in lines), lines
-    assert current(data) == claims.choose_redraws(parse_term(broken))[0]
+    assert current(data) == claims.choose_redraws(parse_term(broken), UNTRAINED)[0]
     # a damaged redraw count is refused with the command that rebuilds it
     (data / "term.json").write_text(json.dumps({"term": broken, "redraws": {"ch00-log": "two"}}))
     with pytest.raises(ValueError, match="build --term"):
@@ -192,5 +224,6 @@ def test_the_terms_check_command_as_the_readme_prints_it():
     assert command in (REPO / "README.md").read_text()
     run = subprocess.run(command, shell=True, cwd=REPO, capture_output=True, text=True)
     assert run.returncode == 0, run.stdout + run.stderr
-    assert "every claim holds in every term after redraws" in run.stdout
-    assert all(f"/ 50  {c.text}" in run.stdout for c in claims.CLAIMS), run.stdout
+    assert "every claim holds in every term" in run.stdout and "claim(s) fail" not in run.stdout, run.stdout
+    assert all(f"/ 50  {c.text}" in run.stdout for c in UNTRAINED), run.stdout
+    assert all(f"  {c.text}" in run.stdout for c in claims.CLAIMS if c.trained), run.stdout
