@@ -40,31 +40,58 @@ def sync_source(lab: str, solutions: Path = SOLUTIONS, data: Path = DATA) -> boo
     return notebooks.write(solution_notebook(lab, solutions, data), solutions / lab / f"{lab}.ipynb")
 
 
-def _release_key(lab: str, solutions: Path) -> str:
-    """A hash of everything nbgrader reads to make the release (the files it copies)."""
-    digest = hashlib.sha256(f"{lab}|{nbgrader.__version__}|{IGNORE}".encode())
+def _inputs(lab: str, solutions: Path) -> dict[str, bytes]:
+    """What nbgrader reads to make the release of ``lab``: its files, the instructor
+    notebook without its term stamp (the one metadata entry that differs between terms)."""
+    files = {}
     for path in sorted(p for p in (solutions / lab).rglob("*") if p.is_file()):
         rel = path.relative_to(solutions / lab).as_posix()
         if any(fnmatch.fnmatch(part, pat) for part in rel.split("/") for pat in IGNORE):
             continue
-        digest.update(rel.encode() + b"\0" + path.read_bytes() + b"\0")
+        files[rel] = path.read_bytes()
+    if f"{lab}.ipynb" in files:
+        nb = json.loads(files[f"{lab}.ipynb"])
+        nb.get("metadata", {}).pop(notebooks.COURSE_KEY, None)
+        files[f"{lab}.ipynb"] = notebooks.dumps(nbformat.from_dict(nb)).encode("utf-8")
+    return files
+
+
+def _term_stamp(lab: str, solutions: Path) -> dict | None:
+    path = solutions / lab / f"{lab}.ipynb"
+    return json.loads(path.read_text()).get("metadata", {}).get(notebooks.COURSE_KEY) if path.exists() else None
+
+
+def _release_key(lab: str, solutions: Path) -> str:
+    """A hash of everything nbgrader reads to make the release, term stamp left out: the
+    release of one term is the release of every term, stamped."""
+    digest = hashlib.sha256(f"{lab}|{nbgrader.__version__}|{IGNORE}".encode())
+    for rel, data in _inputs(lab, solutions).items():
+        digest.update(rel.encode() + b"\0" + data + b"\0")
     return digest.hexdigest()
 
 
 def render_release(lab: str, solutions: Path = SOLUTIONS) -> dict[str, bytes]:
-    """The student release of ``lab`` as {relative path: bytes}, built by nbgrader.
+    """The student release of ``lab`` as {relative path: bytes}, built by nbgrader and
+    stamped with the term of the instructor notebook.
 
-    Cached by the hash of its inputs: nbgrader's run costs seconds and is deterministic.
+    Cached by the hash of its inputs (across terms): nbgrader's run costs seconds and is
+    deterministic.
     """
     cached = cache_dir("release") / f"{_release_key(lab, solutions)}.json"
     if cached.exists():
-        return {k: base64.b64decode(v) for k, v in json.loads(cached.read_text()).items()}
-    files, gradebook = _render_release(lab, solutions)
-    for path, data in ((cached, json.dumps({k: base64.b64encode(v).decode() for k, v in files.items()}).encode()),
-                       (cached.with_suffix(".gradebook.db"), gradebook)):
-        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-        tmp.write_bytes(data)
-        os.replace(tmp, path)
+        files = {k: base64.b64decode(v) for k, v in json.loads(cached.read_text()).items()}
+    else:
+        files, gradebook = _render_release(lab, solutions)
+        for path, data in ((cached, json.dumps({k: base64.b64encode(v).decode() for k, v in files.items()}).encode()),
+                           (cached.with_suffix(".gradebook.db"), gradebook)):
+            tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+            tmp.write_bytes(data)
+            os.replace(tmp, path)
+    stamp = _term_stamp(lab, solutions)
+    if stamp is not None and f"{lab}.ipynb" in files:
+        nb = nbformat.reads(files[f"{lab}.ipynb"].decode("utf-8"), as_version=4)
+        nb.metadata[notebooks.COURSE_KEY] = stamp
+        files[f"{lab}.ipynb"] = notebooks.dumps(notebooks.normalise(nb)).encode("utf-8")
     return files
 
 
@@ -80,7 +107,10 @@ def release_gradebook(lab: str, solutions: Path = SOLUTIONS) -> Path:
 def _render_release(lab: str, solutions: Path) -> tuple[dict[str, bytes], bytes]:
     with tempfile.TemporaryDirectory(prefix="orl-build-") as tmp:
         tmp = Path(tmp)
-        cfg = nbgrader_config(tmp, solutions, tmp / "release", tmp / "gradebook.db")
+        for rel, data in _inputs(lab, solutions).items():       # the term-neutral source
+            (tmp / "source" / lab / rel).parent.mkdir(parents=True, exist_ok=True)
+            (tmp / "source" / lab / rel).write_bytes(data)
+        cfg = nbgrader_config(tmp, tmp / "source", tmp / "release", tmp / "gradebook.db")
         app = GenerateAssignment(coursedir=coursedir(cfg, lab, "."), config=cfg)
         app.log.setLevel(logging.WARNING)
         app.force = True

@@ -20,7 +20,12 @@ import numpy as np
 from labkit.diffuser import DIMS, HORIZON, N_DIFFUSION, _net_class, cosine_schedule, make_trajectories
 
 # chapter 8's denoiser: DDPM training on the U-maze log
-TRAIN_STEPS = 3000   # Adam steps (about 40 s of one CPU thread)
+TRAIN_STEPS = 3000   # Adam steps (about 70 s of one thread on this 2-core x86-64, 55 s on another)
+# torch threads while training: fixed, as the thread count enters the sums. Two train alone in
+# 50 s instead of 70 s, but oversubscribe two cores shared with other work: two trainings side
+# by side (as the suite runs them) took 116 ms a step with two threads each, 31 ms with one,
+# and a first `build --term` (the labs rendered beside it) took 108 s instead of 83 s.
+TRAIN_THREADS = 1
 BATCH = 64           # trajectories per step
 LR = 3e-3            # Adam's learning rate, cosine-annealed to 0 over TRAIN_STEPS
 LOSS_WINDOW = 200    # "final loss": the mean training loss of the last LOSS_WINDOW steps
@@ -39,12 +44,12 @@ N_BEHAVIOUR = 64     # plans sampled to measure the rates (fixed noise: seed 0)
 def _train(trajectories, seed: int, steps: int = TRAIN_STEPS):
     """Train a denoiser on the log with the DDPM loss ||eps - eps_theta(x_t, t)||^2; deterministic.
 
-    One thread, a fixed seed, batches in an order drawn from ``seed``: the same weights,
-    bit for bit, on every run of the same torch build.
+    TRAIN_THREADS threads (on any number of cores), a fixed seed, batches in an order drawn
+    from ``seed``: the same weights, bit for bit, on every run of the same torch build and CPU.
     """
     import torch
     threads = torch.get_num_threads()
-    torch.set_num_threads(1)
+    torch.set_num_threads(TRAIN_THREADS)
     try:
         torch.manual_seed(seed)
         net = _net_class()()

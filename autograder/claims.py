@@ -1048,6 +1048,19 @@ def ch08_checkpoint(term) -> dict:
         return {k: npz[k] for k in npz.files}
 
 
+def ch08_is_built(term) -> bool:
+    """Whether the term's denoiser is there already (data/ or the trained cache)."""
+    global TRAIN
+    TRAIN, before = False, TRAIN
+    try:
+        ch08_checkpoint(term)
+        return True
+    except NotTrained:
+        return False
+    finally:
+        TRAIN = before
+
+
 def ch08_plans(eps_model, noise_T, noise_z, scale: float = 0.0) -> np.ndarray:
     """(N, H, 2) plans: the DDPM reverse chain from each x_T, start and goal inpainted after
     every step, each step's mean moved by scale * sigma_t^2 * grad J(mu_t) (0: no guidance)."""

@@ -60,12 +60,33 @@ def set_term(name: str, data: Path = DATA, retrain: bool = False, log=None, then
 
     Returns one line per dataset: its new checksum and whether it changed.
     """
-    from autograder.claims import CLAIMS, choose_redraws
+    import threading
+    from autograder.claims import CLAIMS, ch08_checkpoint, ch08_is_built, choose_redraws
+    from labkit.datasets import TRAINED
     from labkit.term import LECTURE, TERM_FILE
     log = log or (lambda line: None)
     said = lambda redraws, which: (", ".join(f"{salt} redrawn {k}x" for salt, k in redraws.items())
                                    + f" so that {which} hold" if redraws else f"{which} hold as drawn")
-    term, redraws = choose_redraws(parse(name), [c for c in CLAIMS if not c.trained])
+    untrained = [c for c in CLAIMS if not c.trained]
+    trained = [c for c in CLAIMS if c.trained in TRAINED] if parse(name).seed else []
+    # Chapter 8's claims need the term's denoiser trained (the slowest step of a build): once
+    # the parameters it is drawn from are settled (by the claims that share them), it trains
+    # in a thread while the other claims are checked and the labs are built.
+    trainer, failed = None, []
+    if trained:
+        shared = {s for c in trained for s in c.salts}
+        first, _ = choose_redraws(parse(name), [c for c in untrained if shared & set(c.salts)])
+
+        def train() -> None:
+            try:
+                ch08_checkpoint(first)
+            except BaseException as err:   # raised again below, in this thread
+                failed.append(err)
+        log(f"term {first.name}: " + ("chapter 8's denoiser is built already" if ch08_is_built(first) else
+                                      "training chapter 8's denoiser (about a minute of one core) ..."))
+        trainer = threading.Thread(target=train, name="orl-denoiser", daemon=True)
+        trainer.start()
+    term, redraws = choose_redraws(parse(name), untrained)
     log(f"term {term.name}: " + said(redraws, "every lab's claims"))
     data.mkdir(parents=True, exist_ok=True)
     stash(data)
@@ -80,16 +101,15 @@ def set_term(name: str, data: Path = DATA, retrain: bool = False, log=None, then
     record(term)
     if then:
         then()
-    # The claims on a trained network (chapter 8's) need it trained: it is trained here, into
-    # the term's trained cache, and the datasets below reuse it. A lab's notebooks carry the
-    # term's name, not its redraws, so the labs built meanwhile stay valid.
-    from labkit.datasets import TRAINED
-    trained = [c for c in CLAIMS if c.trained in TRAINED]
-    if trained and term.seed:
-        log(f"term {term.name}: checking chapter 8's claims on its trained denoiser (training it first if "
-            "it is not built yet: about a minute on one core) ...")
+    # A lab's notebooks carry the term's name, not its redraws: the labs built meanwhile stay
+    # valid if chapter 8's claims redraw a parameter. The denoiser lands in the term's trained
+    # cache, where the datasets step below finds it.
+    if trainer:
+        trainer.join()
+        if failed:
+            raise failed[0]
         term, more = choose_redraws(term, trained)
-        log(f"term {term.name}: " + said(more, "chapter 8's claims"))
+        log(f"term {term.name}: " + said(more, "chapter 8's claims on its trained denoiser"))
         record(term)
     return regenerate(data, term, retrain=retrain, log=log)
 

@@ -122,3 +122,28 @@ def test_build_term_lecture_on_a_clean_clone_changes_nothing_on_another_cpu(tmp_
     assert "next: `python -m autograder check`" in run.stdout.splitlines()[-1], run.stdout
     status = subprocess.run(["git", "status", "--porcelain"], cwd=tmp_path, capture_output=True, text=True)
     assert status.stdout == "", f"`build --term lecture` left the clean clone dirty:\n{status.stdout}"
+
+
+def test_a_new_terms_release_is_the_cached_release_stamped(tmp_path, monkeypatch):
+    """nbgrader's release of a lab does not depend on the term (only the notebook's term
+    stamp does): a term's build reuses the release rendered for another, stamped with its own."""
+    import json
+    from autograder import build
+    build.render_release(LAB)                         # the lecture's release, cached
+    solutions = tmp_path / "solutions"
+    shutil.copytree(REPO / "solutions" / LAB, solutions / LAB)
+    source = solutions / LAB / f"{LAB}.ipynb"
+    nb = json.loads(source.read_text())
+    nb["metadata"]["offline_rl"] = {"term": "2027-spring"}
+    source.write_text(json.dumps(nb))
+
+    def no_nbgrader(*args):
+        raise AssertionError("nbgrader rendered again: the release cache missed")
+    monkeypatch.setattr(build, "_render_release", no_nbgrader)
+    files = build.render_release(LAB, solutions)
+    ours = json.loads(files[f"{LAB}.ipynb"])
+    shipped = json.loads((REPO / "labs" / LAB / f"{LAB}.ipynb").read_text())
+    assert ours["metadata"]["offline_rl"] == {"term": "2027-spring"}
+    assert shipped["metadata"]["offline_rl"] == {"term": "lecture"}
+    ours["metadata"]["offline_rl"] = shipped["metadata"]["offline_rl"]
+    assert ours == shipped, "apart from the stamp the release is the lecture's"

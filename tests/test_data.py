@@ -128,6 +128,9 @@ def test_a_build_keeps_what_was_trained_for_its_term_and_retrains_what_is_stale(
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     calls = []
     monkeypatch.setattr(checkpoints, "denoiser_checkpoint", _fake_trainer(calls))
+    # chapter 8's claims would sample plans from the fake network: this test is about files
+    from autograder import claims
+    monkeypatch.setattr(claims, "CLAIMS", [c for c in claims.CLAIMS if not c.trained])
     data = tmp_path / "data"
     shutil.copytree(REPO / "data", data)
     before = {p.name: p.read_bytes() for p in data.iterdir()}

@@ -181,7 +181,7 @@ def write_all(directory=None, names=None, term=None, retrain: bool = False, reus
                 log(f"{name}: reused the build of term {term.name} from {reuse}")
                 continue
         if name in TRAINED:
-            log(f"{name}: training for term {term.name} (about a minute on one core) ...")
+            log(f"{name}: training for term {term.name} (about a minute) ...")
         save_npz(path, resolve(ARTEFACTS[name][0])(**expected["kwargs"]))
         manifest[path.name] = {"sha256": sha256(path), **expected}
         if name in TRAINED:
