@@ -1019,32 +1019,25 @@ TRAIN = True     # False: a trained claim whose network is not built raises NotT
 def ch08_checkpoint(term) -> dict:
     """The term's trained denoiser checkpoint: data/'s when it was built for this term, seed
     and version (what the labs load), else the term's trained cache's, else trained now
-    (about a minute) and kept in that cache."""
+    (about a minute) into that cache by labkit.datasets.write_all."""
     import json
     from autograder.course import DATA
     from autograder.terms import trained_cache
     from labkit import datasets
     name = "ch08_denoiser"
     expected = datasets.expected_entry(name, term)
-    for cache in (DATA, trained_cache(term)):
-        manifest_path = cache / "manifest.json"
-        manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
-        if datasets._reusable(name, cache, manifest, expected):
-            break
-    if not datasets._reusable(name, cache, manifest, expected):
+
+    def built(folder):
+        manifest = folder / "manifest.json"
+        return datasets._reusable(name, folder, json.loads(manifest.read_text()) if manifest.exists() else {},
+                                  expected)
+    folder = next((f for f in (DATA, trained_cache(term)) if built(f)), None)
+    if folder is None:
         if not TRAIN:
             raise NotTrained(f"{name} of term {term.name}")
-        arrays = datasets.resolve(datasets.TRAINED[name][0])(**expected["kwargs"])
-        tmp = cache / f"{name}.npz.{os.getpid()}.tmp"
-        datasets.save_npz(tmp, arrays)
-        os.replace(tmp, cache / f"{name}.npz")
-        manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
-        manifest[f"{name}.npz"] = {"sha256": datasets.sha256(cache / f"{name}.npz"), **expected,
-                                   "built_with": datasets.machine_facts()}
-        tmp = cache / f"manifest.json.{os.getpid()}.tmp"
-        tmp.write_text(json.dumps(dict(sorted(manifest.items())), indent=2) + "\n")
-        os.replace(tmp, manifest_path)
-    with np.load(cache / f"{name}.npz") as npz:
+        folder = trained_cache(term)
+        datasets.write_all(folder, names=[name], term=term)
+    with np.load(folder / f"{name}.npz") as npz:
         return {k: npz[k] for k in npz.files}
 
 
