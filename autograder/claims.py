@@ -897,6 +897,44 @@ def ch06_grid_stitches(term) -> bool:
     return ch06_q7_grid(bc, high, sarsa)
 
 
+
+def ch06_instrument_log(term) -> bool:
+    """Cells "grid_data" and "q6_instrument" on the term's first dock-grid log (GRID_SEEDS[0]),
+    as the text describes it: no trajectory from a start cell reaches the goal, the ones that
+    do all start on the bottom row, most logged actions in the band of start rows go right,
+    and every start cell has an action the log never took (so the visible check's max over
+    all actions reads a fantasy, above 1, at every start)."""
+    from labkit.stitching import RIGHT
+    log = _ch06_log(_ch06_grid_seeds(term)[0])
+    data, env = log["data"], log["env"]
+    obs, act = data["observations"], data["actions"]
+    ends = np.flatnonzero(data["terminals"] | data["timeouts"])
+    firsts = obs[np.r_[0, ends[:-1] + 1]]                                      # (N,) each trajectory's start
+    to_goal = np.isin(ends, np.flatnonzero(data["next_observations"] == env.goal))
+    in_band = np.isin([env.cell_of(s)[1] for s in obs], env.band)
+    return bool(not np.isin(firsts[to_goal], env.starts).any() and to_goal.any()
+                and all(env.cell_of(s)[1] == 0 for s in firsts[to_goal])
+                and np.mean(act[in_band] == RIGHT) > 0.5
+                and not log["logged"][list(env.starts)].all(axis=1).any())
+
+
+def ch06_cloning_docks(term) -> bool:
+    """The text after "q7_grid": cloning copies the majority and goes to the dock. Over the ten
+    logs at least 90% of cloning's walks from the starts end at the dock (not stuck, not at
+    the goal)."""
+    docked = []
+    for seed in _ch06_grid_seeds(term):
+        log = _ch06_log(seed)
+        env, policy = log["env"], ch06_awr_policy(log, *_ch06_run(seed, CH06_TAU), 0.0)
+        for start in env.starts:
+            s = int(start)
+            for _ in range(min(CH06_GRID_STEPS, env.max_steps)):
+                s = int(env.next_state[s, policy[s]])
+                if s == env.goal or s in env.docks:
+                    break
+            docked.append(s in env.docks)
+    return bool(np.mean(docked) >= 0.9)
+
 # --- Chapter 7: the showcase ------------------------------------------------------------
 # The lab's world (labkit.showcase.make_world) must tempt its value model out of the data:
 # with an endless log, the model's peak lies at a dose never logged in at least 2 groups.
@@ -989,6 +1027,22 @@ def ch07_ten_logs(term) -> bool:
     policy's estimate is higher than the constrained one's, and its true reward lower."""
     return ch07_q6_assertion(ch07_results(term))
 
+
+
+def ch07_promises_and_doctors(results, doctors: float) -> bool:
+    """Section 6's closing text and Question 2 on results (S, 2, 2): on every log the constrained
+    policy's promise is off by less than half as much as the greedy one's, and it earns more
+    true reward than the doctors (``doctors``: world.behaviour_value())."""
+    greedy_error = np.abs(results[:, 0, 0] - results[:, 0, 1])
+    constrained_error = np.abs(results[:, 1, 0] - results[:, 1, 1])
+    return bool(np.all(constrained_error < 0.5 * greedy_error) and np.all(results[:, 1, 1] > doctors))
+
+
+def ch07_honest_and_better(term) -> bool:
+    from labkit import showcase
+    world_seed, log_seed = _ch07_seeds(term)
+    world = showcase.DoseBandit.random(np.random.default_rng(world_seed), log_seed=log_seed)
+    return ch07_promises_and_doctors(ch07_results(term), world.behaviour_value())
 
 # --- Chapter 8: Diffuser ------------------------------------------------------------------
 # The world exactly as the lab's given cells draw it: the term's log and denoiser
@@ -1379,11 +1433,19 @@ CLAIMS = [
     Claim("ch06_iql", "on the ten dock-grid logs IQL (tau 0.9) reaches the goal from >= 90% of the starts, "
           "cloning from <= 10%, and tau 0.9 beats the SARSA-style tau 0.5 (visible check q7_grid)",
           ("ch06-grid-seeds",), ch06_grid_stitches),
+    Claim("ch06_iql", "on the term's first dock-grid log no trajectory from a start reaches the goal, those that "
+          "do start on the bottom row, most actions in the band go right, and a max over all actions reads a "
+          "fantasy at every start (visible check q6_instrument)", ("ch06-grid-seeds",), ch06_instrument_log),
+    Claim("ch06_iql", "cloning copies the band's majority and goes to the dock: at least 90% of its walks from "
+          "the starts of the ten logs end there", ("ch06-grid-seeds",), ch06_cloning_docks),
     Claim("ch07_showcase", "the value model of an endless log peaks at a never-logged dose in at "
           "least 2 groups (the greedy and the constrained policy disagree)", ("ch07-world",), ch07_world_tempts),
     Claim("ch07_showcase", "on the ten logs (seeds 0-9) the greedy policy promises more and the constrained "
           "policy earns more true reward, on every log (visible check q6_assertion)",
           ("ch07-log", "ch07-world"), ch07_ten_logs),
+    Claim("ch07_showcase", "on the ten logs the constrained policy's promise is off by less than half as much as "
+          "the greedy one's, and it earns more than the doctors (section 6, Question 2)",
+          ("ch07-log", "ch07-world"), ch07_honest_and_better),
     Claim("ch08_diffuser", "no logged trip passes near both the start and the goal; the optimiser's plan goes "
           "through the wall and, followed, misses the goal", ("data:ch08_denoiser",), ch08_log_fools_the_optimiser),
     Claim("ch08_diffuser", "plans sampled from the trained denoiser reach the goal and stay in free space each at "

@@ -59,8 +59,14 @@ def test_the_chapter2_4_6_claims_see_the_worlds_the_labs_draw():
     bc, iql = claims.ch06_grid_success(term, taus)
     np.testing.assert_array_equal(bc, ref["bc_success"])
     np.testing.assert_array_equal(iql, ref["iql_success"])
+    # the instrument's log (GRID_SEEDS[0]) is the lab's, and its facts are the visible check's
+    log = claims._ch06_log(ref["GRID_SEEDS"][0])["data"]
+    for key in ("observations", "actions", "next_observations", "terminals", "timeouts"):
+        np.testing.assert_array_equal(log[key], ref["grid_data"][key])
+    assert claims.ch06_instrument_log(term) == bool(ref["max_outside"] > 0 and np.all(ref["v_leak"][ref["starts"]] > 1))
     ref = load_reference("ch07_showcase")
     np.testing.assert_allclose(claims.ch07_results(term), ref["results"], rtol=1e-12, atol=1e-12)
+    assert claims.ch07_promises_and_doctors(ref["results"], ref["world"].behaviour_value())
 
 
 def test_the_chapter1_3_5_claims_see_the_worlds_the_labs_draw():
@@ -211,6 +217,34 @@ def test_the_chapter0_demo_picks_inside_the_data_in_every_sampled_term():
         assert logged.min() <= env.actions[i] <= logged.max(), f"{name}: the conservative pick left the data"
         top = bandit.demo_ylim(models)[1]
         assert max(float(m.max()) for m in models["naive"]) <= top, f"{name}: the naive marker is off the axes"
+
+
+def test_the_dock_grid_claims_fail_on_a_log_that_loved_the_goal(monkeypatch):
+    """ch06's instrument and cloning claims are not true of any dock grid: with a logger that
+    mostly went north (4 east-bound trajectories, 18 north-bound) both must fail."""
+    import functools
+    from labkit import iql
+    monkeypatch.setattr(iql, "dock_grid_dataset", functools.partial(iql.dock_grid_dataset, n_east=4, n_north=18))
+    for cache in (claims._ch06_log, claims._ch06_run):
+        cache.cache_clear()
+    try:
+        assert not claims.ch06_instrument_log(LECTURE)
+        assert not claims.ch06_cloning_docks(LECTURE)
+    finally:
+        monkeypatch.undo()
+        for cache in (claims._ch06_log, claims._ch06_run):
+            cache.cache_clear()
+    assert claims.ch06_instrument_log(LECTURE) and claims.ch06_cloning_docks(LECTURE)
+
+
+def test_the_showcase_claim_fails_where_the_text_would_be_false():
+    results = claims.ch07_results(LECTURE)                                      # (10, 2, 2)
+    doctors = float(results[:, 1, 1].min()) - 0.01
+    assert claims.ch07_promises_and_doctors(results, doctors)
+    assert not claims.ch07_promises_and_doctors(results, float(results[:, 1, 1].min()) + 0.01)   # doctors win once
+    honest_greedy = results.copy()
+    honest_greedy[:, 0, 0] = honest_greedy[:, 0, 1] + 0.01                      # greedy's promise barely off
+    assert not claims.ch07_promises_and_doctors(honest_greedy, doctors)
 
 
 def test_a_claim_that_no_redraw_can_satisfy_is_named():

@@ -623,9 +623,11 @@ for _s, _r in zip(SEEDS, results):
 # too little data. It is wrong because it confidently guessed about actions it can never
 # test, and the max in the policy deliberately hunts for the largest guess. Here the
 # guess is "more dose, more benefit" past a limit the log never crossed. The constrained
-# policy earns what its model promised, because every dose it picks has logged outcomes
-# that pinned the model down; it also beats the doctors, by choosing the best of their
-# doses in every group instead of spreading over the whole range. This is the same
+# policy earns close to what its model promised (on every log its promise is off by less
+# than half as much as the greedy one's: compare the columns of the table), because every
+# dose it picks has logged outcomes that pinned the model down; the model is still a fit,
+# so the two do not agree exactly. It also beats the doctors on every log, by choosing the
+# best of their doses in every group instead of spreading over the whole range. This is the same
 # lesson as the cliff in Lecture 8 (the optimistic max is dangerous when you cannot
 # correct it), but offline it is sharper still, because there is no future interaction
 # at all to wash out the mistake. Policy constraints, CQL and IQL are three different
@@ -647,7 +649,7 @@ for _s, _r in zip(SEEDS, results):
 Q7 = Choices("ch07-q7", {
     "support": (r"The greedy policy's high estimate is for actions the log never tried in that context: the "
                 r"model extrapolated there and no logged reward could correct it. The constrained policy "
-                r"only picks actions whose values the data pinned down, so what it promises is what it earns."),
+                r"only picks actions whose values the data pinned down, so what it promises is close to what it earns."),
     "model": (r"The constrained policy uses a more accurate value model, fitted only to the data inside its "
               r"support."),
     "noise": (r"The greedy policy overfits the noise in the logged rewards of the actions it picks; the "
