@@ -935,6 +935,52 @@ def ch06_cloning_docks(term) -> bool:
             docked.append(s in env.docks)
     return bool(np.mean(docked) >= 0.9)
 
+# --- Chapter 6: the lucky-transition trap ----------------------------------------------
+# The coin-flip log exactly as cell "trap_run" draws it: iql.lucky_dataset(seed) with seed =
+# term_rng("ch06-lucky-log").integers(2**31). Every middle state has one action and one reward,
+# so both backups are solved here in closed form: the one-network expectile of the gamble's
+# targets gamma * {1 (lucky), 0} is gamma * tau p / (tau p + (1 - tau)(1 - p)), p the log's
+# lucky share; IQL's Q step averages them, gamma * p; Q(start, safe) = gamma * 0.5 for both.
+CH06_LUCKY_TAUS = (0.5, 0.6, 0.7, 0.8, 0.9)                 # the cell's LUCKY_TAUS
+CH06_LUCKY_MARGIN = 0.02   # every preference the text states holds by this much (no near-ties)
+
+
+def _ch06_lucky_seed(term) -> int:
+    from labkit.term import term_rng
+    return int(term_rng("ch06-lucky-log", term).integers(2**31))
+
+
+@lru_cache(maxsize=4096)
+def _ch06_lucky(seed: int) -> dict:
+    from labkit import iql
+    data = iql.lucky_dataset(seed=seed)
+    start = data["observations"] == iql.LUCKY_START
+    n_gambles = int(np.sum(start & (data["actions"] == iql.GAMBLE)))
+    p = float(np.sum(start & (data["next_observations"] == iql.LUCKY_JACKPOT))) / n_gambles
+    taus = np.array(CH06_LUCKY_TAUS)
+    safe = CH06_GAMMA * iql.STEADY_REWARD
+    one = CH06_GAMMA * taus * p / (taus * p + (1.0 - taus) * (1.0 - p))
+    return {"share": p, "safe": safe, "one_network": one, "iql": CH06_GAMMA * p, "taus": taus}
+
+
+def ch06_lucky_world(term) -> dict:
+    """Cell "trap_run"'s numbers in ``term``: the lucky share, Q(start, safe), the one-network
+    Q(start, gamble) at each tau (T,), IQL's Q(start, gamble) (the same at every tau)."""
+    return _ch06_lucky(_ch06_lucky_seed(term))
+
+
+def ch06_lucky_trap(term) -> bool:
+    """Cell "q11_trap" and the text after it: some gambles were lucky; at tau = 0.5 the
+    one-network backup prefers safe, at tau = 0.9 the gamble; IQL's Q(start, gamble) (gamma
+    times the log's lucky share) is below Q(start, safe), so it prefers safe at every tau
+    (and its AWR pick is safe: both actions are logged equally often). Each by CH06_LUCKY_MARGIN."""
+    w = ch06_lucky_world(term)
+    hi, lo = CH06_LUCKY_TAUS.index(CH06_TAU), CH06_LUCKY_TAUS.index(CH06_TAU_SARSA)
+    return bool(w["share"] > 0 and w["safe"] - w["one_network"][lo] >= CH06_LUCKY_MARGIN
+                and w["one_network"][hi] - w["safe"] >= CH06_LUCKY_MARGIN
+                and w["safe"] - w["iql"] >= CH06_LUCKY_MARGIN)
+
+
 # --- Chapter 7: the showcase ------------------------------------------------------------
 # The lab's world (labkit.showcase.make_world) must tempt its value model out of the data:
 # with an endless log, the model's peak lies at a dose never logged in at least 2 groups.
@@ -1438,6 +1484,9 @@ CLAIMS = [
           "fantasy at every start (visible check q6_instrument)", ("ch06-grid-seeds",), ch06_instrument_log),
     Claim("ch06_iql", "cloning copies the band's majority and goes to the dock: at least 90% of its walks from "
           "the starts of the ten logs end there", ("ch06-grid-seeds",), ch06_cloning_docks),
+    Claim("ch06_iql", "on the coin-flip log the one-network expectile backup prefers safe at tau 0.5 and the lucky "
+          "gamble at tau 0.9, while IQL prefers safe at every tau (visible check q11_trap)", ("ch06-lucky-log",),
+          ch06_lucky_trap),
     Claim("ch07_showcase", "the value model of an endless log peaks at a never-logged dose in at "
           "least 2 groups (the greedy and the constrained policy disagree)", ("ch07-world",), ch07_world_tempts),
     Claim("ch07_showcase", "on the ten logs (seeds 0-9) the greedy policy promises more and the constrained "

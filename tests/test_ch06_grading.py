@@ -14,17 +14,23 @@ LAB = "ch06_iql"
 
 # TODO -> the graded cells whose values come from it: the properties (q2b) measure the
 # expectile; the IQL update (q3) uses it; the waypoints (q5), the instrument (q6), the grid
-# (q7) and the numeric question (q9) run the update and the AWR extraction (q4). TODO 3's
-# hidden checks swap in the grader's expectile while they run, so of TODO 3's cells only
-# the visible checks build on the student's expectile.
-DOWNSTREAM = {"q1": set(), "q2": {"q2b", "q3_visible", "q5", "q7", "q9"}, "q2b": set(),
-              "q3": {"q5", "q6", "q7", "q9"}, "q4": {"q5", "q6", "q7"}, "q8": set(), "q9": set()}
+# (q7) and the trap (q11) run the update and the AWR extraction (q4); the trap also runs the
+# one-network backup (q10, TODO 5). TODO 3's and TODO 5's hidden checks swap in the grader's
+# expectile while they run, so of their cells only the visible checks build on the student's
+# expectile. The numeric question (q9) is answered by hand and builds on nothing.
+DOWNSTREAM = {"q1": set(), "q2": {"q2b", "q3_visible", "q5", "q7", "q10_visible", "q11"}, "q2b": set(),
+              "q3": {"q5", "q6", "q7", "q11"}, "q4": {"q5", "q6", "q7", "q11"}, "q8": set(), "q9": set(),
+              "q10": {"q11"}}
 
 _WEIGHT = "weight = np.abs(tau - (u < 0))"
 _IRLS_W = "w = np.where(above, tau, 1.0 - tau)"
 _V = "v[s] = expectile(q_logged[obs == s], tau)"
 _BOOT = "bootstrap = np.where(terminals, 0.0, v[np.asarray(next_observations, dtype=int)])"
 _AWR = "return np.minimum(np.exp(beta * advantage), w_max)"
+_TD = "q_new[s, a] = expectile(targets[(obs == s) & (act == a)], tau)"
+_TD_BOOT = ("bootstrap[live] = q[np.asarray(next_observations, dtype=int)[live], "
+            "np.asarray(next_actions, dtype=int)[live]]")
+_Q9 = "(1 - 0.81) * 0.95 / (1 - 0.81 * 0.95)"
 
 # (student id, TODO, cell grade_id, text in the reference, the wrong version); a mutant that
 # changes two places gives tuples of texts and wrong versions.
@@ -56,7 +62,18 @@ MUTANTS = [
     ("q4_advantage_reversed", "q4", "q4_awr", _AWR, "return np.minimum(np.exp(-beta * advantage), w_max)"),
     ("q4_policy_ignores_weights", "q4", "q4_awr", "np.asarray(weights, dtype=float))", "1.0)"),
     ("q8_wrong_letter", "q8", "q8_answer", 'QUESTION_1.letter("expectile")', 'QUESTION_1.letter("sarsa")'),
-    ("q9_in_support_max", "q9", "q9_answer", "float(way_v[B])", "1.0"),
+    ("q9_tau_is_the_value", "q9", "q9_answer", _Q9, "0.95"),
+    ("q9_right_frozen_at_tau_09", "q9", "q9_answer", _Q9, "(0.95 - 0.81 * 0.9793) / (1 - 0.81 * 0.9793)"),
+    ("q10_sarsa_mean", "q10", "q10_td_expectile", _TD, "q_new[s, a] = np.mean(targets[(obs == s) & (act == a)])"),
+    ("q10_max_target", "q10", "q10_td_expectile", _TD, "q_new[s, a] = np.max(targets[(obs == s) & (act == a)])"),
+    ("q10_tau_swapped", "q10", "q10_td_expectile", _TD,
+     "q_new[s, a] = expectile(targets[(obs == s) & (act == a)], 1.0 - tau)"),
+    ("q10_distinct_targets", "q10", "q10_td_expectile", _TD,
+     "q_new[s, a] = expectile(np.unique(targets[(obs == s) & (act == a)]), tau)"),
+    ("q10_bootstraps_terminals", "q10", "q10_td_expectile", _TD_BOOT,
+     "bootstrap = q[np.asarray(next_observations, dtype=int), np.asarray(next_actions, dtype=int)]"),
+    ("q10_bootstraps_max_q", "q10", "q10_td_expectile", _TD_BOOT,
+     "bootstrap[live] = [np.max(q[s2]) for s2 in np.asarray(next_observations, dtype=int)[live]]"),
 ]
 
 
@@ -68,13 +85,14 @@ def graded(tmp_path_factory):
 def test_every_graded_cell_is_a_column(graded):
     assert set(cells(graded["reference"])) == {
         "q1_visible", "q1_hidden", "q2_visible", "q2_hidden", "q2b_properties", "q3_visible", "q3_hidden",
-        "q4_visible", "q4_hidden", "q5_waypoints", "q6_instrument", "q7_grid", "q8_check", "q9_check"}
+        "q4_visible", "q4_hidden", "q5_waypoints", "q6_instrument", "q7_grid", "q8_check", "q9_check",
+        "q10_visible", "q10_hidden", "q11_trap"}
 
 
 def test_reference_scores_full_marks(graded):
     row = graded["reference"]
     assert row["status"] == "graded", row
-    assert float(row["total"]) == float(row["max"]) == 23, row
+    assert float(row["total"]) == float(row["max"]) == 28, row
 
 
 def test_blank_lab_scores_zero_without_crashing(graded):
@@ -94,7 +112,8 @@ def test_a_plausible_mistake_loses_its_todo_and_nothing_independent(graded, stud
 
 
 @pytest.mark.parametrize("student", ["q1_tau_swapped", "q1_pinball_not_squared", "q8_wrong_letter",
-                                     "q9_in_support_max"])
+                                     "q9_tau_is_the_value",
+                                     "q9_right_frozen_at_tau_09"])
 def test_a_wrong_answer_in_an_independent_todo_loses_exactly_its_points(graded, student):
     assert_loses_exactly(graded, student, student.split("_")[0])
 
@@ -129,3 +148,10 @@ def test_hidden_checks_catch_what_visible_checks_miss(graded):
         got = cells(graded[student])
         todo = student.split("_")[0]
         assert got[f"{todo}_visible"] > 0 and got[f"{todo}_hidden"] == 0, (student, got)
+
+
+def test_the_trap_cell_catches_a_backup_that_averages_luck_away(graded):
+    """A one-network backup that takes the mean (SARSA) is never fooled, so the trap it
+    should show does not happen: the measured cell fails; the right expectile passes it."""
+    assert cells(graded["q10_sarsa_mean"])["q11_trap"] == 0
+    assert cells(graded["reference"])["q11_trap"] == 2

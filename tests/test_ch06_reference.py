@@ -126,7 +126,10 @@ def test_iql_stitches_the_waypoints_and_bc_does_not(ref):
     q, logged = ref["way_q"], ref["way_logged"]
     assert q[B, UP] == 1.0 and q[B, RIGHT] == pytest.approx(0.81 * vb) and q[A, RIGHT] == pytest.approx(0.9 * vb)
     assert np.all(q[~logged] == 9.0), "the fantasies off the data are never updated"
-    assert ref["answer_v_junction"] == pytest.approx(0.979325, abs=1e-6)
+    # Question 2: the tau whose fixed point is V(B) = 0.95, checked by running IQL at that tau
+    _, v95, _ = ref["run_iql"](ref["way"], np.full((4, 4), 9.0), ref["answer_tau_junction"], 0.9, 200)
+    assert v95[B] == pytest.approx(0.95, abs=1e-9)
+    assert 0.5 < ref["answer_tau_junction"] < 0.9
     np.testing.assert_allclose(ref["bc_pi"][B], [0, 0, 0.5, 0.5])   # cloning: a tie at B
     assert ref["way_pi"][B, UP] > 0.8                                # IQL: up
 
@@ -289,3 +292,65 @@ def test_the_questions(ref):
     orders = {tuple(Choices("ch06-in-sample", question.options, parse_term(t)).keys)
               for t in ("lecture", "2027-spring", "2027-fall", "2028-spring")}
     assert len(orders) > 1, "the option order follows the term"
+
+
+# --- the lucky-transition trap -------------------------------------------------------------
+
+def _lucky_expected(data, taus, gamma=0.9):
+    """Independent values at the start by rollout statistics: the safe action's mean return,
+    the gamble's outcomes; the one-network value by bisection on the loss derivative."""
+    start = data["observations"] == iql.LUCKY_START
+    gamble = start & (data["actions"] == iql.GAMBLE)
+    lucky = data["next_observations"][gamble] == iql.LUCKY_JACKPOT
+    outcomes = gamma * np.where(lucky, iql.JACKPOT_REWARD, 0.0)
+    return (gamma * iql.STEADY_REWARD, np.array([_bisect_expectile(outcomes, t) for t in taus]), outcomes.mean())
+
+
+def test_the_lucky_world_and_its_log():
+    data = iql.lucky_dataset(seed=3)
+    assert set(KEYS) | {"next_actions"} == set(data)
+    n = data["observations"].size
+    assert n == 120 and data["terminals"].sum() == 60 and not data["timeouts"].any()
+    start = data["observations"] == iql.LUCKY_START
+    assert np.sum(start & (data["actions"] == iql.SAFE)) == np.sum(start & (data["actions"] == iql.GAMBLE)) == 30
+    np.testing.assert_array_equal(data["next_observations"][~data["terminals"]],
+                                  data["observations"][np.flatnonzero(~data["terminals"]) + 1])
+    np.testing.assert_array_equal(data["next_actions"][~data["terminals"]],
+                                  data["actions"][np.flatnonzero(~data["terminals"]) + 1])
+    paid = dict(zip(data["observations"][data["terminals"]].tolist(), data["rewards"][data["terminals"]].tolist()))
+    assert paid == {iql.LUCKY_STEADY: 0.5, iql.LUCKY_JACKPOT: 1.0, iql.LUCKY_DITCH: 0.0}
+    assert np.all(data["rewards"][~data["terminals"]] == 0.0)
+    big = iql.lucky_dataset(seed=0, n_each=20_000)   # the coin's odds
+    gamble = (big["observations"] == iql.LUCKY_START) & (big["actions"] == iql.GAMBLE)
+    assert np.mean(big["next_observations"][gamble] == iql.LUCKY_JACKPOT) == pytest.approx(iql.P_LUCKY, abs=0.01)
+    assert iql.P_LUCKY * iql.JACKPOT_REWARD < iql.STEADY_REWARD, "the gamble is worse in expectation"
+
+
+def test_the_trap_one_network_is_fooled_by_luck_and_iql_is_not(ref):
+    taus = ref["LUCKY_TAUS"]
+    safe, one, mean = _lucky_expected(ref["lucky"], taus)
+    np.testing.assert_allclose(ref["one_network_q"][:, 0], safe, rtol=1e-9)
+    np.testing.assert_allclose(ref["one_network_q"][:, 1], one, rtol=1e-9)
+    np.testing.assert_allclose(ref["iql_start_q"], np.c_[np.full(len(taus), safe), np.full(len(taus), mean)],
+                               rtol=1e-9)
+    np.testing.assert_allclose(ref["true_q_start"], [0.45, 0.225])
+    hi, lo = taus.index(0.9), taus.index(0.5)
+    assert ref["one_network_q"][lo, 1] < safe < ref["one_network_q"][hi, 1]
+    assert np.all(np.diff(ref["one_network_q"][:, 1]) > 0), "the one-network value climbs with tau"
+    assert np.all(ref["iql_picks"] == iql.SAFE)
+    # IQL's V at the start climbs with tau toward the better logged action, never past it
+    v = ref["iql_start_v"]
+    assert np.all(np.diff(v) > 0) and np.all(v < safe)
+    print(f"\nlucky share {ref['n_lucky']}/{ref['n_gambles']}; one network Q(start, gamble) by tau "
+          + ", ".join(f"{t}: {q:.3f}" for t, q in zip(taus, ref["one_network_q"][:, 1]))
+          + f"; IQL {ref['iql_start_q'][0, 1]:.3f}; safe {safe:.3f}")
+
+
+def test_the_trap_claim_holds_for_other_terms():
+    from autograder import claims
+    for name in ("2027-spring", "2027-fall", "2028-spring"):
+        term, _ = claims.choose_redraws(parse_term(name), claims=[c for c in claims.CLAIMS
+                                                                  if c.holds is claims.ch06_lucky_trap])
+        data = iql.lucky_dataset(seed=int(term_rng("ch06-lucky-log", term).integers(2**31)))
+        safe, one, mean = _lucky_expected(data, (0.5, 0.9))
+        assert one[0] < safe < one[1] and mean < safe, (name, one, mean)

@@ -64,6 +64,15 @@ def test_the_chapter2_4_6_claims_see_the_worlds_the_labs_draw():
     for key in ("observations", "actions", "next_observations", "terminals", "timeouts"):
         np.testing.assert_array_equal(log[key], ref["grid_data"][key])
     assert claims.ch06_instrument_log(term) == bool(ref["max_outside"] > 0 and np.all(ref["v_leak"][ref["starts"]] > 1))
+    # the coin-flip log: claims.py's closed forms are the lab's measured values
+    world = claims.ch06_lucky_world(term)
+    assert world["share"] == ref["n_lucky"] / ref["n_gambles"] and tuple(world["taus"]) == ref["LUCKY_TAUS"]
+    np.testing.assert_allclose(ref["one_network_q"], np.c_[np.full(5, world["safe"]), world["one_network"]], rtol=1e-9)
+    np.testing.assert_allclose(ref["iql_start_q"], np.c_[np.full(5, world["safe"]), np.full(5, world["iql"])],
+                               rtol=1e-9)
+    assert claims.ch06_lucky_trap(term) == bool(
+        ref["one_network_q"][0, 0] > ref["one_network_q"][0, 1] and ref["one_network_q"][-1, 1] > ref["one_network_q"][-1, 0]
+        and np.all(ref["iql_picks"] == ref["iql"].SAFE))
     ref = load_reference("ch07_showcase")
     np.testing.assert_allclose(claims.ch07_results(term), ref["results"], rtol=1e-12, atol=1e-12)
     assert claims.ch07_promises_and_doctors(ref["results"], ref["world"].behaviour_value())

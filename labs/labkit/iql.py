@@ -2,8 +2,8 @@
 gridworld with a mediocre dock and a real goal, its log, pictures, and the "expectile tau
 slider" demo (given code).
 
-Nothing here computes an expectile, a value step, a Q step or advantage weights: those
-are the TODOs. The demo is handed the student's ``expectile`` function and shows it.
+Nothing here computes an expectile, a value step, a Q step, a one-network expectile
+backup or advantage weights: those are the TODOs. The demo is handed the student's ``expectile`` function and shows it.
 """
 from __future__ import annotations
 
@@ -206,6 +206,57 @@ def plot_loss(ax, loss_fn, taus=(0.5, 0.9)) -> None:
     ax.set(xlabel=r"residual $u = Q(s,a) - V(s)$", ylabel=r"$L_2^\tau(u)$",
            title="Residuals above the estimate cost more when τ > 0.5")
     ax.legend(fontsize=8)
+
+
+# --- The lucky-transition trap: one action whose outcome is a coin flip ---------------
+#
+#   start --safe----> steady  --cash--> end   pays STEADY_REWARD (always)
+#   start --gamble--> jackpot --cash--> end   pays 1   (with probability P_LUCKY)
+#                 \-> ditch   --cash--> end   pays 0   (otherwise)
+#
+# The gamble is worse in expectation (P_LUCKY * 1 < STEADY_REWARD), but some of its logged
+# transitions are lucky. Every reward is paid on the cash-out step, which ends the episode.
+LUCKY_START, LUCKY_STEADY, LUCKY_JACKPOT, LUCKY_DITCH, LUCKY_END = range(5)
+LUCKY_NAMES = ("start", "steady", "jackpot", "ditch", "end")
+SAFE, GAMBLE, CASH = 0, 1, 0            # the start's two actions; the one action of the middle states
+STEADY_REWARD, JACKPOT_REWARD, P_LUCKY = 0.5, 1.0, 0.25
+LUCKY_STATES, LUCKY_ACTIONS = 5, 2
+
+
+def lucky_dataset(seed: int = 0, n_each: int = 30, p_lucky: float = P_LUCKY) -> dict:
+    """The log of a logger that tried both actions at the start, ``n_each`` episodes each
+    (safe ones first), then cashed out. Whether a gamble lands in the jackpot is drawn with
+    probability ``p_lucky`` (same seed, same log). D4RL-style keys plus ``next_actions``: the
+    action the log took at s' (CASH after a start transition; at a terminal transition
+    nothing is taken next, and the entry is 0, a placeholder).
+    """
+    rng = np.random.default_rng(seed)
+    rows = []
+    for k in range(2 * int(n_each)):
+        action = SAFE if k < n_each else GAMBLE
+        middle = LUCKY_STEADY if action == SAFE else (LUCKY_JACKPOT if rng.random() < p_lucky else LUCKY_DITCH)
+        paid = {LUCKY_STEADY: STEADY_REWARD, LUCKY_JACKPOT: JACKPOT_REWARD, LUCKY_DITCH: 0.0}[middle]
+        rows.append((LUCKY_START, action, 0.0, middle, False, CASH))
+        rows.append((middle, CASH, paid, LUCKY_END, True, 0))
+    cols = list(zip(*rows))
+    keys = ("observations", "actions", "rewards", "next_observations", "terminals", "next_actions")
+    dtypes = (np.int64, np.int64, np.float64, np.int64, bool, np.int64)
+    data = {k: np.asarray(c, dtype=t) for k, c, t in zip(keys, cols, dtypes)}
+    data["timeouts"] = np.zeros(len(rows), dtype=bool)
+    return data
+
+
+def plot_lucky_trap(ax, taus, one_network, iql_q, true_q) -> None:
+    """Q(start, safe) and Q(start, gamble) against tau: the one-network expectile backup
+    (``one_network`` (T, 2)), IQL (``iql_q`` (T, 2)) and the true expected values (2,)."""
+    taus = np.asarray(taus, float)
+    one_network, iql_q = np.asarray(one_network, float), np.asarray(iql_q, float)
+    for a, (name, color) in enumerate((("safe", TEAL), ("gamble", WARM))):
+        ax.plot(taus, one_network[:, a], "o--", color=color, label=f"one network: Q(start, {name})")
+        ax.plot(taus, iql_q[:, a], "s-", color=color, alpha=0.6, label=f"IQL: Q(start, {name})")
+        ax.axhline(true_q[a], color=color, ls=":", lw=1, label=f"true expected Q(start, {name})")
+    ax.set(xlabel=r"expectile $\tau$", ylabel="Q(start, a)", title="A lucky transition is not a good action")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
 
 
 # --- The demo: slide tau from the mean to (almost) the max -----------------------------

@@ -32,7 +32,10 @@
 # 5. stitch the lecture's four waypoints, and a gridworld where cloning settles for a
 #    mediocre dock;
 # 6. show with the instrumented Q table that IQL only ever reads $Q$ at logged pairs,
-#    while a max over actions reads the fantasies.
+#    while a max over actions reads the fantasies;
+# 7. derive the one-network shortcut (one expectile over the whole TD target) and
+#    measure, in a world with a coin flip, how a high $\tau$ mistakes a lucky transition
+#    for a good action while IQL's split into $V$ and $Q$ does not.
 #
 # **How this lab works.** Cells marked *TODO* are yours: replace
 # `raise NotImplementedError()` with your code. The cell after each TODO runs
@@ -932,7 +935,259 @@ assert iql_success[_k].mean() >= 0.9 and bc_success.mean() <= 0.1
 # better than "right", and the one step of weighted improvement is often not enough.
 # That is why the cheat sheet calls $\tau$ a knob.
 #
-# ## 9. The demo: slide $\tau$ from the mean to (almost) the max
+# ## 9. The lucky-transition trap: dynamics versus actions
+#
+# Section 4 warned that the expectile must be taken over **actions** only. Every world so
+# far was deterministic, so the warning had nothing to bite on. Here is one coin flip
+# (given). At the start the logger chose between two actions:
+# - **safe** leads to a steady state that always cashes out 0.5;
+# - **gamble** lands in a jackpot state (cashes out 1) with probability 1/4 and in a
+#   ditch (cashes out 0) otherwise.
+#
+# Cashing out ends the episode. With $\gamma = 0.9$ the true values are
+# $Q(\text{start}, \text{safe}) = 0.9 \cdot 0.5 = 0.45$ and
+# $Q(\text{start}, \text{gamble}) = 0.9 \cdot \tfrac14 = 0.225$: the gamble is the worse
+# action. The logger tried each action 30 times, and some gambles were lucky.
+#
+# The tempting shortcut is **one** function: regress $Q$ straight on the SARSA target
+# with the asymmetric loss,
+#
+# $$L(\theta) = \mathbb E_{(s,a,r,s',a')\sim\mathcal D}\Big[L_2^\tau\big(r + \gamma\,
+#   Q_{\hat\theta}(s',a') - Q_\theta(s,a)\big)\Big].$$
+#
+# The targets of one pair $(s,a)$ spread out for two reasons. The next **action** $a'$
+# varies, and that is a choice the agent could make better, so we want the expectile to
+# look at the good end of it. The next **state** $s'$ varies too, and that is the
+# dynamics' luck, which no agent can choose. One expectile cannot tell the two apart.
+#
+# ### TODO 5 — the one-network expectile backup
+# Write `td_expectile_update`: one iteration of this backup with a table. Your function
+# returns the table that minimises $L(\theta)$ when the targets are computed from the
+# current table $Q_{\hat\theta}$.
+# - With a table each logged pair's $Q(s,a)$ is its own parameter. Minimise the loss
+#   over that one number while its targets stay fixed: you solved this problem in
+#   section 3.
+# - A pair logged several times has several targets, and all of them count. A terminal
+#   transition has no bootstrap.
+
+# %% nbgrader={"grade": false, "grade_id": "q10_td_expectile", "locked": false, "schema_version": 3, "solution": true, "task": false}
+def td_expectile_update(q, observations, actions, rewards, next_observations, next_actions, terminals,
+                        tau, gamma):
+    """One iteration of the one-network expectile backup L(theta) above, with a table.
+
+    q:            RecordingQ, the current (S, A) table Q_theta_hat; read it as q[states, actions]
+    observations, actions: (N,) int, the logged pairs (s_i, a_i); rewards: (N,) float
+    next_observations, next_actions: (N,) int, the logged (s'_i, a'_i) (a'_i is a placeholder
+                  where the transition is terminal)
+    terminals:    (N,) bool, True where s'_i is terminal (no bootstrap)
+    tau:          float in (0, 1); gamma: float, the discount
+    returns:      q_new (S, A) float, the table Q_theta minimising L(theta) for the targets
+                  computed from q; 0 at every pair never logged
+    """
+    ### BEGIN SOLUTION
+    obs, act = np.asarray(observations, dtype=int), np.asarray(actions, dtype=int)
+    live = ~np.asarray(terminals, dtype=bool)
+    bootstrap = np.zeros(obs.size)
+    bootstrap[live] = q[np.asarray(next_observations, dtype=int)[live], np.asarray(next_actions, dtype=int)[live]]
+    targets = np.asarray(rewards, dtype=float) + gamma * bootstrap        # (N,) fixed while Q moves
+    q_new = np.zeros(q.shape)
+    for s, a in set(zip(obs.tolist(), act.tolist())):
+        # Each pair is its own parameter: the minimiser of the mean asymmetric loss over its
+        # targets is their tau-expectile (section 3), luck and choice alike.
+        q_new[s, a] = expectile(targets[(obs == s) & (act == a)], tau)
+    return q_new
+    ### END SOLUTION
+
+
+# %% nbgrader={"grade": true, "grade_id": "q10_visible", "locked": true, "points": 1, "schema_version": 3, "solution": false, "task": false}
+# Visible checks for TODO 5 on a 2-state, 2-action table (gamma = 0.5).
+# Pair (0, 0) is logged four times, terminal, with rewards 0, 0, 0, 4; pair (1, 0) once, with
+# reward 1, bootstrapping from the next logged pair (0, 0), where the current table holds 2.
+# The terminal transitions name (1, 1) as their placeholder next pair; the table holds 9 there.
+_q = RecordingQ([[2.0, 9.0], [9.0, 9.0]])
+_lucky_args = (np.array([0, 0, 0, 0, 1]), np.array([0, 0, 0, 0, 0]), np.array([0.0, 0.0, 0.0, 4.0, 1.0]),
+               np.array([1, 1, 1, 1, 0]), np.array([1, 1, 1, 1, 0]), np.array([True, True, True, True, False]))
+_qn = expect_array(td_expectile_update(_q, *_lucky_args, 0.9, 0.5), (2, 2), "td_expectile_update")
+record("q10_visible/tau09", _qn)
+expect_close(_qn[1, 0], 2.0, "Q(1, 0) has one target, 1 + 0.5 * Q(0, 0) = 2, with Q(0, 0) = 2 read from the table "
+             "you were given (not from the table you are building)")
+expect_close(_qn[0, 0], 3.0, "Q(0, 0): four terminal targets 0, 0, 0, 4 (no bootstrap: a terminal transition's "
+             "placeholder next pair holds 9). At tau = 0.9 the number that minimises the asymmetric loss over "
+             "them is 3, not their mean 1 (that is tau = 0.5) nor their max 4; repeats count")
+expect_close(_qn[[0, 1], [1, 1]], [0.0, 0.0], "q_new should be 0 at pairs the log never took")
+_qn = expect_array(td_expectile_update(RecordingQ([[2.0, 9.0], [9.0, 9.0]]), *_lucky_args, 0.5, 0.5), (2, 2),
+                   "td_expectile_update")
+record("q10_visible/tau05", _qn)
+expect_close(_qn[0, 0], 1.0, "at tau = 0.5 the loss is half the squared error: Q(0, 0) is the mean target 1")
+print("TODO 5: visible checks passed; hidden checks run when your notebook is graded.")
+
+# %% nbgrader={"grade": true, "grade_id": "q10_hidden", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
+# Hidden checks for TODO 5 run here when your notebook is graded.
+### BEGIN HIDDEN TESTS
+_rng, _inputs, _cases = grading_rng("q10_hidden"), [], []
+for _S, _A, _N in [(6, 3, 40), (9, 4, 90), (4, 2, 15)]:
+    _obs, _act = _rng.integers(0, _S - 1, _N), _rng.integers(0, _A, _N)   # state S-1 never acts
+    _obs[: _N // 3], _act[: _N // 3] = _obs[0], _act[0]               # one pair logged many times
+    _nxt, _nact = _rng.integers(0, _S, _N), _rng.integers(0, _A, _N)
+    _nxt[: _N // 3], _nact[: _N // 3] = _nxt[0], _nact[0]             # ... with repeated targets
+    _rew = _rng.normal(0.0, 1.0, _N)
+    _rew[: _N // 3] = _rng.integers(-1, 2, _N // 3)
+    _term = _rng.random(_N) < 0.3
+    _term[:2], _term[-2:] = (True, False), (True, False)   # the repeated pair has both kinds, as has the log
+    _table = _rng.normal(0.0, 1.0, (_S, _A))
+    _table[_nxt[_term], _nact[_term]] += 5.0              # bootstrapping a terminal moves a target far
+    _tau, _gamma = float(_rng.choice([0.7, 0.9, 0.97])), float(_rng.uniform(0.5, 0.95))
+    _inputs.append((_obs, _act, _rew, _nxt, _nact, _term, _table, _tau, _gamma))
+
+
+# TODO 5 on its own: while td_expectile_update runs, the expectile it calls is the grader's,
+# so a mistake in TODO 2 costs TODO 2's checks, not this one (the student's is put back after).
+def _graders_expectile(x, tau, max_iters=100):
+    x = np.asarray(x, dtype=float)
+    m = float(x.mean())
+    above = x > m
+    for _ in range(max_iters):
+        w = np.where(above, tau, 1.0 - tau)
+        m = float(np.sum(w * x) / np.sum(w))
+        if np.array_equal(x > m, above):
+            break
+        above = x > m
+    return m
+
+_theirs = {_k: globals().get(_k) for _k in ("expectile",)}
+expectile = _graders_expectile
+try:
+    _outs = [td_expectile_update(RecordingQ(_table), _obs.copy(), _act.copy(), _rew.copy(), _nxt.copy(),
+                                 _nact.copy(), _term.copy(), _tau, _gamma)
+             for _obs, _act, _rew, _nxt, _nact, _term, _table, _tau, _gamma in _inputs]
+finally:
+    globals().update(_theirs)
+del _graders_expectile
+for (_obs, _act, _rew, _nxt, _nact, _term, _table, _tau, _gamma), _out in zip(_inputs, _outs):
+    _qn = expect_array(_out, _table.shape, "td_expectile_update")
+    _logged = support_mask(_obs, _act, *_table.shape)
+    record(f"q10_hidden/q{len(_cases)}", _qn[_logged], rtol=1e-6, atol=1e-8,
+           hint="td_expectile_update differs from the reference on a random log (a pair logged many times, "
+                "terminals, random next pairs), computed with a correct expectile (so it is TODO 5's own "
+                "code): each logged pair minimises the asymmetric loss over its own targets")
+    record(f"q10_hidden/off{len(_cases)}", _qn[~_logged], atol=1e-12,
+           hint="td_expectile_update should be 0 at pairs the log never took")
+    _cases.append((_obs, _act, _rew, _nxt, _nact, _term, _table, _tau, _gamma, _qn, _logged))
+### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
+for _obs, _act, _rew, _nxt, _nact, _term, _table, _tau, _gamma, _qn, _logged in _cases:
+    _y = _rew + _gamma * np.where(_term, 0.0, _table[_nxt, _nact])
+    _rq = np.zeros(_table.shape)
+    for _s, _a in np.argwhere(_logged):
+        _rq[_s, _a] = _ref_expectile(_y[(_obs == _s) & (_act == _a)], _tau)
+    expect_close(_qn, _rq, "td_expectile_update differs from the reference on a random log", rtol=1e-6, atol=1e-8)
+### END HIDDEN TESTS
+
+# %% [markdown]
+# Now the trap, measured (given): the coin-flip log, your one-network backup and your
+# IQL (`iql_update`, then the AWR pick at the start), each run at several $\tau$ until
+# the values settle.
+
+# %% nbgrader={"grade": false, "grade_id": "trap_run", "locked": true, "schema_version": 3, "solution": false, "task": false}
+# Given: the coin-flip world's log, the one-network backup and IQL on it at several tau.
+LUCKY_TAUS, LUCKY_ITERS = (0.5, 0.6, 0.7, 0.8, 0.9), 10
+lucky = iql.lucky_dataset(seed=int(term_rng("ch06-lucky-log").integers(2**31)))
+lucky_logged = support_mask(lucky["observations"], lucky["actions"], iql.LUCKY_STATES, iql.LUCKY_ACTIONS)
+_start = lucky["observations"] == iql.LUCKY_START
+n_safe, n_gambles = (int(np.sum(_start & (lucky["actions"] == a))) for a in (iql.SAFE, iql.GAMBLE))
+n_lucky = int(np.sum(_start & (lucky["next_observations"] == iql.LUCKY_JACKPOT)))
+true_q_start = np.array([GAMMA * iql.STEADY_REWARD, GAMMA * iql.P_LUCKY * iql.JACKPOT_REWARD])   # (safe, gamble)
+
+
+def run_one_network(data, tau, gamma, n_iters):
+    """n_iters of td_expectile_update from Q = 0; returns the (S, A) table."""
+    cols = [data[k] for k in ("observations", "actions", "rewards", "next_observations", "next_actions",
+                              "terminals")]
+    logged = support_mask(data["observations"], data["actions"], iql.LUCKY_STATES, iql.LUCKY_ACTIONS)
+    q_table = np.zeros((iql.LUCKY_STATES, iql.LUCKY_ACTIONS))
+    for _ in range(n_iters):
+        q_table = np.where(logged, td_expectile_update(RecordingQ(q_table), *cols, tau, gamma), q_table)
+    return q_table
+
+
+one_network_q = iql_start_q = iql_start_v = iql_picks = None     # filled by your functions below
+_one, _iq, _iv, _picks = [], [], [], []
+for tau in LUCKY_TAUS:
+    _one.append(run_one_network(lucky, tau, GAMMA, LUCKY_ITERS)[iql.LUCKY_START])
+    q_t, v_t, _ = run_iql(lucky, np.zeros((iql.LUCKY_STATES, iql.LUCKY_ACTIONS)), tau, GAMMA, LUCKY_ITERS)
+    _iq.append(q_t[iql.LUCKY_START])
+    _iv.append(v_t[iql.LUCKY_START])
+    _picks.append(int(iql_policy(lucky, q_t, v_t, BETA)[0][iql.LUCKY_START].argmax()))
+one_network_q, iql_start_q, iql_start_v, iql_picks = np.array(_one), np.array(_iq), np.array(_iv), np.array(_picks)
+ACTION = ("safe", "gamble")
+print(f"the log: {n_safe} safe starts, {n_gambles} gambles, {n_lucky} of them lucky "
+      f"(share {n_lucky / n_gambles:.3f}; the world's odds are {iql.P_LUCKY:g})")
+print(f"true expected values: Q(start, safe) = {true_q_start[0]:.3f}, Q(start, gamble) = {true_q_start[1]:.3f}")
+print(" tau  | one network: Q(safe) Q(gamble) prefers | IQL: Q(safe) Q(gamble) V(start) AWR picks")
+for k, tau in enumerate(LUCKY_TAUS):
+    print(f" {tau:.1f}  |              {one_network_q[k, 0]:.3f}   {one_network_q[k, 1]:.3f}    "
+          f"{ACTION[int(one_network_q[k].argmax())]:<6} |      {iql_start_q[k, 0]:.3f}   {iql_start_q[k, 1]:.3f}"
+          f"    {iql_start_v[k]:.3f}    {ACTION[iql_picks[k]]}")
+fig, ax = plt.subplots(figsize=(8.5, 3.2), layout="constrained")
+iql.plot_lucky_trap(ax, LUCKY_TAUS, one_network_q, iql_start_q, true_q_start)
+plt.show()
+
+# %% nbgrader={"grade": true, "grade_id": "q11_trap", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
+# Visible checks: the trap, measured with your functions.
+expect_array(one_network_q, (len(LUCKY_TAUS), 2), "one_network_q")
+expect_array(iql_start_q, (len(LUCKY_TAUS), 2), "iql_start_q")
+record("q11_trap/one_network", one_network_q, rtol=1e-6, atol=1e-8,
+       hint="the one-network values at the start differ from the reference")
+record("q11_trap/iql", [iql_start_q, iql_start_v], rtol=1e-6, atol=1e-8,
+       hint="IQL's values at the start differ from the reference")
+record("q11_trap/picks", iql_picks.astype(float), hint="IQL's AWR pick at the start differs from the reference")
+_hi, _lo = LUCKY_TAUS.index(TAU), LUCKY_TAUS.index(0.5)
+assert one_network_q[_lo, 0] > one_network_q[_lo, 1], (
+    "at tau = 0.5 the one-network backup averages the gamble's outcomes and should prefer safe")
+assert one_network_q[_hi, 1] > one_network_q[_hi, 0], (
+    "at tau = 0.9 the one-network backup should be fooled by the lucky gambles (Q(start, gamble) above "
+    "Q(start, safe)): does your td_expectile_update take the expectile over each pair's targets?")
+assert np.all(iql_start_q[:, 0] > iql_start_q[:, 1]) and np.all(iql_picks == iql.SAFE), (
+    "IQL should prefer safe at every tau: its Q step averages over transitions")
+expect_close(iql_start_q[:, 1], np.full(len(LUCKY_TAUS), GAMMA * n_lucky / n_gambles),
+             "IQL's Q(start, gamble) is gamma times the log's average outcome of a gamble, at every tau")
+print("Trap: one expectile over transitions is fooled by luck at tau = 0.9, IQL is not; "
+      "hidden checks run when your notebook is graded.")
+### BEGIN HIDDEN TESTS
+### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
+_p = n_lucky / n_gambles
+_taus = np.array(LUCKY_TAUS)
+_m = _taus * _p / (_taus * _p + (1.0 - _taus) * (1.0 - _p))        # the tau-expectile of 0/1 outcomes
+expect_close(one_network_q, np.c_[np.full(_taus.size, GAMMA * iql.STEADY_REWARD), GAMMA * _m],
+             "the one-network values at the start differ from the reference", rtol=1e-6, atol=1e-8)
+expect_close(iql_start_q, np.c_[np.full(_taus.size, GAMMA * iql.STEADY_REWARD), np.full(_taus.size, GAMMA * _p)],
+             "IQL's values at the start differ from the reference", rtol=1e-6, atol=1e-8)
+### END HIDDEN TESTS
+
+# %% [markdown]
+# Read the table. At $\tau = 0.5$ both methods agree: the one-network backup is then
+# plain SARSA, the log's average, and it prefers safe. Raise $\tau$ and the one-network
+# value of the gamble climbs toward its lucky outcomes, past the safe action's value:
+# at the lab's $\tau = 0.9$ it calls the worse action the better one, and a policy that
+# follows it gambles. Nothing was wrong with the data or with in-sample learning; the
+# expectile simply treated the coin's luck as if it were a choice.
+#
+# IQL at the same $\tau$ is not fooled. Its value step takes the expectile over the
+# **actions** logged at the start (so $V(\text{start})$ climbs toward the better of
+# them, the safe one), and its Q step is a plain mean over each pair's **transitions**,
+# so $Q(\text{start}, \text{gamble})$ stays at $\gamma$ times the log's average outcome
+# of a gamble, whatever $\tau$. That average is the log's estimate of the true 0.225, off
+# by this term's luck in the sample (the printout shows the log's lucky share against the
+# world's 1/4), not by a bias that grows with $\tau$.
+#
+# The lecture's advice, as a rule: put the expectile where the spread is a **choice**
+# and the mean where it is **luck**. Use a high $\tau$ (the paper's 0.9 on mazes) only
+# in the value step, $V(s)$ against $Q(s,a)$ over logged actions, and fit $Q$ to
+# $r + \gamma V(s')$ with plain MSE (a mean, $\tau = 0.5$) over transitions. That is why
+# IQL needs separate $V$ and $Q$. With a single function the only $\tau$ that is safe
+# in a stochastic world is 0.5, and that is SARSA, the behavior's value, with no
+# improvement at all.
+#
+# ## 10. The demo: slide $\tau$ from the mean to (almost) the max
 #
 # The dots are the values $Q(s,a)$ for the actions the data took at one state (a
 # noisy cloud). The line is the fitted expectile $V(s)$, computed by **your**
@@ -946,7 +1201,7 @@ assert iql_success[_k].mean() >= 0.9 and bc_success.mean() <= 0.1
 iql.expectile_demo(expectile)
 
 # %% [markdown]
-# ## 10. Check your understanding
+# ## 11. Check your understanding
 #
 # **Question 1.** How does IQL get the value of the best in-support action without
 # ever querying the Q-function on an out-of-sample action? The options are below
@@ -989,25 +1244,31 @@ assert answer_in_sample == QUESTION_1.letter("expectile"), (
 ### END HIDDEN TESTS
 
 # %% [markdown]
-# **Question 2.** On the waypoints (section 6) IQL with $\tau = 0.9$ and
-# $\gamma = 0.9$ converged to a value $V(B)$ just below the in-support max 1. What is
-# it, to 4 decimals or better? Read it off your run, or solve the fixed point by hand:
-# $V(B)$ is the 0.9-expectile of $Q(B,\text{up}) = 1$ and
-# $Q(B,\text{right}) = \gamma\,V(D) = \gamma^2 V(B)$.
+# **Question 2.** On the waypoints (section 6), with $\gamma = 0.9$, IQL's converged
+# $V(B)$ depends on the expectile: it is just below the in-support max 1 at
+# $\tau = 0.9$. Which $\tau$ makes the converged $V(B)$ exactly $0.95$? Give it to 3
+# decimals or better. You can derive it by hand from what IQL's value and Q steps do at
+# B (mind that $Q(B, \text{right})$ itself depends on $V(B)$), or search $\tau$ with
+# `run_iql`; the two ways should agree.
 
 # %% nbgrader={"grade": false, "grade_id": "q9_answer", "locked": false, "schema_version": 3, "solution": true, "task": false}
-answer_v_junction = None   # a float
+answer_tau_junction = None   # a float in (0, 1)
 ### BEGIN SOLUTION
-answer_v_junction = float(way_v[B])
+# V(B) = tau * 1 + (1 - tau) * gamma^2 V(B) at the fixed point (weights tau above, 1 - tau
+# below, summing to 1); solved for tau with V(B) = 0.95:
+answer_tau_junction = (1 - 0.81) * 0.95 / (1 - 0.81 * 0.95)
 ### END SOLUTION
 
 # %% nbgrader={"grade": true, "grade_id": "q9_check", "locked": true, "points": 1, "schema_version": 3, "solution": false, "task": false}
-record("q9", expect_float(answer_v_junction, "answer_v_junction"), atol=5e-5,
-       hint="not quite: V(B) solves V = 0.9 * 1 + 0.1 * 0.81 V (the weights 0.9 above, 0.1 below add up to 1)")
+record("q9", expect_float(answer_tau_junction, "answer_tau_junction"), atol=5e-4,
+       hint="not quite: at the fixed point V(B) appears on both sides, once as the expectile and once inside "
+            "Q(B, right) (through V(D)); a tau that gives 0.95 with Q(B, right) frozen at its tau = 0.9 value "
+            "is not it. Check your tau with run_iql on the waypoint log")
 print("Question 2: your answer is recorded; it is checked when your notebook is graded.")
 ### BEGIN HIDDEN TESTS
 ### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
-expect_close(answer_v_junction, 0.9 / 0.919, "answer_v_junction: V(B) = 0.9 / (1 - 0.081)", atol=5e-5)
+expect_close(answer_tau_junction, 0.19 * 0.95 / (1.0 - 0.7695), "answer_tau_junction: tau = 0.19 V / (1 - 0.81 V) "
+             "at V = 0.95", atol=5e-4)
 ### END HIDDEN TESTS
 
 # %% [markdown]
@@ -1027,6 +1288,11 @@ expect_close(answer_v_junction, 0.9 / 0.919, "answer_v_junction: V(B) = 0.9 / (1
 # - $\tau$ is a knob: 0.5 is SARSA (the behavior's value), close to 1 the best
 #   in-support value. IQL is, in the lecture's words, just SARSA-style TD with an
 #   asymmetric L2 loss.
+# - Turn the knob on the action side only. An expectile of the whole TD target also
+#   climbs toward lucky transitions, and in a stochastic world a high $\tau$ then
+#   prefers a worse action that sometimes pays well. IQL's $V$ takes the expectile over
+#   logged actions, its $Q$ a plain mean over transitions, so the dynamics' luck is
+#   averaged out and a high $\tau$ is safe.
 
 # %% [markdown]
 # ## Before you submit
