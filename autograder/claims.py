@@ -297,6 +297,48 @@ def ch02_spiral(term) -> bool:
     return bool(naive[-1] > CH02_BOUND and np.all(np.diff(naive[5:]) > 0) and in_data.max() <= CH02_BOUND)
 
 
+def ch02_greedy_trace(data: dict, feature_seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Cell "fqi_greedy": after each naive fit k = 1 ... n_iters, over the non-terminal
+    backups, (the fraction whose greedy next action a* = argmax_a Q(s', a) the log never
+    took at s', the mean lead max_a Q(s', a) - max over logged a of Q(s', a))."""
+    from labkit import CorridorEnv, support_mask
+    from labkit.features import random_relu_features
+    env = CorridorEnv()
+    S, A = env.observation_space.n, env.action_space.n
+    moves = np.array(CorridorEnv.MOVES)
+    phi = random_relu_features(CH02_FEATURES, feature_seed, S)
+    s, a, s2 = data["observations"], data["actions"], data["next_observations"]
+    r, done = data["rewards"], np.asarray(data["terminals"], bool)
+    P = phi(s, moves[a])                                                       # (B, H)
+    P2 = np.stack([phi(s2, np.full(s2.size, m)) for m in moves], 1)            # (B, A, H)
+    logged = support_mask(s, a, S, A)[s2]                                      # (B, A)
+    fit = np.linalg.solve(P.T @ P + CH02_RIDGE * np.eye(P.shape[1]), P.T)     # (H, B): y -> w
+    live, rows = ~done, np.arange(s2.size)
+    w, frac, lead = np.zeros(P.shape[1]), np.zeros(CH02_ITERS), np.zeros(CH02_ITERS)
+    for k in range(CH02_ITERS):
+        w = fit @ (r + CH02_GAMMA * np.where(done, 0.0, (P2 @ w).max(1)))
+        q = P2 @ w                                                             # (B, A)
+        frac[k] = np.mean(~logged[rows, q.argmax(1)][live])
+        lead[k] = np.mean((q.max(1) - np.where(logged, q, -np.inf).max(1))[live])
+    return frac, lead
+
+
+@lru_cache(maxsize=256)
+def _ch02_greedy(seed: int) -> np.ndarray:
+    """(2, n_iters): ch02_greedy_trace on the term's log with feature seed 0 (cell "fqi_greedy")."""
+    return np.array(ch02_greedy_trace(_ch02_data(seed), 0))
+
+
+def ch02_greedy_prefers_ood(term) -> bool:
+    """Cell "fqi_greedy" and visible check q6_spiral (the lecture's step 3, "the greedy policy
+    chooses it even more"): on the term's log with feature seed 0, the share of backups whose
+    greedy next action lies outside the data is higher after the last fit than after the first,
+    and at least 80% from the third fit on; after the fifth fit the greedy pick's lead over the
+    best logged action is higher than two fits before (it zig-zags from one fit to the next)."""
+    frac, lead = _ch02_greedy(_ch02_seed(term))
+    return bool(frac[-1] > frac[0] and frac[2:].min() >= 0.8 and np.all(lead[7:] > lead[5:-2]))
+
+
 def ch02_not_one_network(term) -> bool:
     """Cell "fqi_seeds" ("Is that one unlucky network?"): naive FQI ends above the bound for
     at least 18 of the 20 random first layers, in-data FQI stays below it for all 20."""
@@ -1405,6 +1447,11 @@ CLAIMS = [
           ("data:ch02_corridor",), ch02_spiral),
     Claim("ch02_ood_overestimation", "naive FQI ends above the bound for at least 18 of 20 random first "
           "layers, in-data FQI for none", ("data:ch02_corridor",), ch02_not_one_network),
+    Claim("ch02_ood_overestimation", "the share of naive backups whose greedy next action lies outside the "
+          "data ends higher than after the first fit and is >= 80% from the third fit on; after the fifth fit the "
+          "greedy pick's lead over the best logged action beats its value two fits before (cell fqi_greedy, "
+          "visible check q6_spiral)",
+          ("data:ch02_corridor",), ch02_greedy_prefers_ood),
     Claim("ch03_support", "more data of the narrow pi_beta leaves the optimizer's gap above 3 and open, wide "
           "coverage closes it and picks far better (visible check q5_more_data)", ("ch03-log",),
           ch03_volume_without_coverage),

@@ -22,6 +22,23 @@ def test_naive_fqi_grows_while_in_data_stays_bounded(reference):
     assert (finals[:, 0] > bound).mean() >= 0.9 and (finals[:, 1] <= bound).all()
 
 
+def test_the_naive_greedy_policy_leaves_the_data(reference):
+    """The lecture's step 3 ("the greedy policy chooses it even more"), measured by cell
+    fqi_greedy: the share of backups whose greedy next action is unlogged rises and stays high,
+    and the OOD pick's lead grows by orders of magnitude."""
+    share, lead = reference["ood_share"], reference["ood_lead"]
+    assert share.shape == lead.shape == reference["naive_curve"].shape
+    assert share[0] < share[2:].min() and share[2:].min() >= 0.8 and share[-1] > share[0], share
+    assert np.all(lead[7:] > lead[5:-2]) and lead[-1] > 1000 * lead[0], lead
+
+
+def test_worked_example_is_the_lectures_for_any_next_state(reference):
+    """TODO 3's worked_example tells the lecture's story on another next state too."""
+    naive, honest, gap, later = reference["worked_example"](np.array([1.0, 6.0, 2.0, 3.0]),
+                                                            np.array([True, False, False, True]), 0.9, 8.0)
+    assert (naive, honest, gap, later) == pytest.approx((0.9 * 6, 0.9 * 3, 0.9 * (6 - 3), 0.9 * 8))
+
+
 def test_max_bias_grows_with_actions_and_noise(reference):
     table = reference["bias_table"]            # rows: number of actions, cols: noise
     assert np.all(np.diff(table[1:], axis=0) > 0), "bias should grow with the number of actions"

@@ -41,6 +41,9 @@ def test_the_chapter2_4_6_claims_see_the_worlds_the_labs_draw():
     np.testing.assert_allclose(naive, ref["naive_curve"], rtol=1e-8)
     np.testing.assert_allclose(in_data, ref["in_data_curve"], rtol=1e-8, atol=1e-12)
     np.testing.assert_allclose(claims._ch02_runs(claims._ch02_seed(term))[:, 0, -1], ref["finals"][:, 0], rtol=1e-8)
+    share, lead = claims._ch02_greedy(claims._ch02_seed(term))          # cell "fqi_greedy"
+    np.testing.assert_array_equal(share, ref["ood_share"])
+    np.testing.assert_allclose(lead, ref["ood_lead"], rtol=1e-8)
     ref = load_reference("ch04_policy_constraints")
     world = claims.ch04_world(term)
     np.testing.assert_allclose(world["q_hat"], ref["q_hat"], rtol=1e-12)

@@ -32,6 +32,7 @@ _MAX = "np.asarray(q_next, dtype=float).max(axis=1)"
 _NAIVE_RETURN = "return rewards + gamma * np.where(terminals, 0.0, bootstrap)"
 _OVERESTIMATION = ("    return (naive_td_target(rewards, q_next, terminals, gamma)\n"
                    "            - in_data_td_target(rewards, q_next, next_support, terminals, gamma))")
+_WORKED_RETURN = "    return naive, honest, gap, next_naive"
 _FQI_TARGETS = ("        if in_sample:\n"
                 "            y = in_data_td_target(rewards, q_next, next_support, terminals, gamma)\n"
                 "        else:\n"
@@ -65,6 +66,19 @@ MUTANTS = [
      "            - naive_td_target(rewards, q_next, terminals, gamma))"),
     ("q3_hard_coded_to_lecture", "q3", "q3_overestimation", _OVERESTIMATION,
      "    return np.full(len(rewards), 3.8)"),
+    # the give-away of issue 19: the lecture's four numbers typed in, not computed
+    ("q3_four_numbers_hard_coded", "q3", "q3_overestimation", _WORKED_RETURN,
+     "    return 8.55, 4.75, 3.8, 10.45"),
+    ("q3_worked_example_hard_coded_gamma", "q3", "q3_overestimation",
+     "    naive = float(naive_td_target(r, q, t, gamma)[0])\n"
+     "    honest = float(in_data_td_target(r, q, m, t, gamma)[0])\n"
+     "    gap = float(overestimation(r, q, m, t, gamma)[0])",
+     "    naive = float(naive_td_target(r, q, t, 0.95)[0])\n"
+     "    honest = float(in_data_td_target(r, q, m, t, 0.95)[0])\n"
+     "    gap = float(overestimation(r, q, m, t, 0.95)[0])"),
+    ("q3_next_naive_without_the_climb", "q3", "q3_overestimation",
+     "next_naive = float(naive_td_target(r, q_later, t, gamma)[0])",
+     "next_naive = float(naive_td_target(r, q, t, gamma)[0])"),
     ("q4_max_of_mean", "q4", "q4_max_bias",
      "noisy.max(axis=1).mean() - q_true.max()", "noisy.mean(axis=0).max() - q_true.max()"),
     ("q4_minus_mean_not_max", "q4", "q4_max_bias",
@@ -75,6 +89,11 @@ MUTANTS = [
     ("q5_no_ridge", "q5", "q5_fitted_q_iteration",
      "phi_sa.T @ phi_sa + ridge * np.eye(H)", "phi_sa.T @ phi_sa + 1e-9 * np.eye(H)"),
     ("q5_ignores_in_sample", "q5", "q5_fitted_q_iteration", "if in_sample:", "if False:"),
+    # the refit derived from the penalised loss with a factor of 2 lost on one side
+    ("q5_ridge_doubled", "q5", "q5_fitted_q_iteration",
+     "phi_sa.T @ phi_sa + ridge * np.eye(H)", "phi_sa.T @ phi_sa + 2 * ridge * np.eye(H)"),
+    ("q5_ridge_halved", "q5", "q5_fitted_q_iteration",
+     "phi_sa.T @ phi_sa + ridge * np.eye(H)", "phi_sa.T @ phi_sa + 0.5 * ridge * np.eye(H)"),
     ("q5_records_after_refit", "q5", "q5_fitted_q_iteration",
      "        mean_targets[k] = y.mean()\n        w = np.linalg.solve(gram, phi_sa.T @ y)",
      "        w = np.linalg.solve(gram, phi_sa.T @ y)\n        mean_targets[k] = (phi_sa @ w).mean()"),
@@ -91,6 +110,9 @@ MUTANTS = [
 # without calling TODO 1 or 2 (the grader's TD targets are then unused), or calling them by
 # keyword (the grader's targets take the documented parameter names).
 HONEST = [
+    ("ok_q3_worked_example_by_hand", "q3", "q3_overestimation", _WORKED_RETURN,
+     "    q, m = np.asarray(q_row, dtype=float), np.asarray(logged_row, dtype=bool)\n"
+     "    return gamma * q.max(), gamma * q[m].max(), gamma * (q.max() - q[m].max()), gamma * climbed_to"),
     ("ok_q3_inline", "q3", "q3_overestimation", _OVERESTIMATION,
      "    q = np.asarray(q_next, dtype=float)\n"
      "    m = np.asarray(next_support, dtype=bool)\n"
@@ -184,7 +206,8 @@ def test_a_wrong_answer_in_an_independent_todo_loses_exactly_its_points(graded, 
 def test_hidden_checks_catch_what_visible_checks_miss(graded):
     """These wrong answers pass every visible check and lose only hidden points."""
     for student in ("q1_max_over_whole_batch", "q1_zeroes_q_next_in_place", "q2_bootstraps_terminals",
-                    "q3_hard_coded_to_lecture", "q4_hard_coded_to_visible", "q5_own_target_bootstraps_terminals"):
+                    "q3_hard_coded_to_lecture", "q3_four_numbers_hard_coded",
+                    "q3_worked_example_hard_coded_gamma", "q5_ridge_doubled", "q4_hard_coded_to_visible", "q5_own_target_bootstraps_terminals"):
         got = cells(graded[student])
         visible = [c for c in got if c.startswith(student[:2]) and c.endswith("visible")]
         assert visible and all(got[c] > 0 for c in visible), (student, got)

@@ -20,10 +20,12 @@
 # **You will**
 # 1. write the naive TD target `r + γ max_a' Q(s', a')` for a batch;
 # 2. write the honest, in-data target that only maxes over logged actions;
-# 3. measure the overestimation on the lecture's worked example (8.55 vs 4.75);
+# 3. measure the overestimation, and turn the lecture's worked example (8.55 vs 4.75)
+#    into a function of any next state;
 # 4. show by Monte Carlo that the max of noisy *unbiased* estimates is biased upward;
-# 5. run fitted Q-iteration on a real offline dataset and watch the naive values
-#    diverge while the in-data backup stays bounded.
+# 5. derive the refit of fitted Q-iteration, run it on a real offline dataset and watch
+#    the naive values diverge and the greedy policy leave the data, while the in-data
+#    backup stays bounded.
 #
 # **How this lab works.** Cells marked *TODO* are yours: replace
 # `raise NotImplementedError()` with your code. The cell after each TODO runs
@@ -208,9 +210,13 @@ for _case, _out in _cases:
 # Next iteration the model extrapolates $a_0$ even higher, say 11, and the naive
 # target becomes $0.95 \times 11 = 10.45$.
 #
-# ### TODO 3 — the overestimation
+# ### TODO 3 — the overestimation, and the worked example as a function
 # Write `overestimation` (naive minus honest target, per transition) with your two
-# functions, then fill in the four numbers **by calling your functions** on the example.
+# functions. Then write `worked_example`, which tells the lecture's story for **any**
+# next state: the two targets, their gap, and the naive target one iteration later,
+# once the unlogged action the max picked has climbed to `climbed_to`.
+# - Call your functions (a single transition with $r = 0$, not terminal): hidden checks
+#   run `worked_example` on other values of $Q(s',\cdot)$, the support and $\gamma$.
 
 # %% nbgrader={"grade": false, "grade_id": "q3_overestimation", "locked": false, "schema_version": 3, "solution": true, "task": false}
 def overestimation(rewards, q_next, next_support, terminals, gamma):
@@ -224,24 +230,42 @@ def overestimation(rewards, q_next, next_support, terminals, gamma):
     ### END SOLUTION
 
 
+def worked_example(q_row, logged_row, gamma, climbed_to):
+    """The worked example at one next state s' (reward 0, not terminal).
+
+    q_row:      (A,) float, Q(s', a) for every action now
+    logged_row: (A,) bool, True where a was logged at s' (at least one is)
+    gamma:      float discount
+    climbed_to: float, the value the action picked by the naive max climbs to next
+                iteration (above every current value; the other actions keep theirs)
+    returns:    (naive, honest, gap, next_naive), four floats: this iteration's naive
+                and in-data targets, how much the max inflates the target, and the naive
+                target next iteration
+    """
+    ### BEGIN SOLUTION
+    r, t = np.array([0.0]), np.array([False])
+    q = np.asarray(q_row, dtype=float)[None, :]                       # (1, A)
+    m = np.asarray(logged_row, dtype=bool)[None, :]                   # (1, A)
+    naive = float(naive_td_target(r, q, t, gamma)[0])
+    honest = float(in_data_td_target(r, q, m, t, gamma)[0])
+    gap = float(overestimation(r, q, m, t, gamma)[0])
+    q_later = q.copy()
+    q_later[0, np.argmax(q[0])] = climbed_to                          # the fantasy climbs
+    next_naive = float(naive_td_target(r, q_later, t, gamma)[0])
+    return naive, honest, gap, next_naive
+    ### END SOLUTION
+
+
 q_lecture = np.array([[9.0, 5.0, 7.0]])          # Q(s', a0), Q(s', a1), Q(s', a2)
 logged_lecture = np.array([[False, True, False]])
-lecture_naive = None        # the naive target, a float
-lecture_honest = None       # the in-data target, a float
-lecture_gap = None          # naive minus honest, a float
-lecture_next_naive = None   # the naive target after Q(s', a0) climbs to 11, a float
-### BEGIN SOLUTION
-_r0, _t0 = np.array([0.0]), np.array([False])
-lecture_naive = float(naive_td_target(_r0, q_lecture, _t0, 0.95)[0])
-lecture_honest = float(in_data_td_target(_r0, q_lecture, logged_lecture, _t0, 0.95)[0])
-lecture_gap = float(overestimation(_r0, q_lecture, logged_lecture, _t0, 0.95)[0])
-lecture_next_naive = float(naive_td_target(_r0, np.array([[11.0, 5.0, 7.0]]), _t0, 0.95)[0])
-### END SOLUTION
-
-print(f"naive {lecture_naive}, honest {lecture_honest}, gap {lecture_gap}, next naive {lecture_next_naive}")
 
 # %% nbgrader={"grade": true, "grade_id": "q3_visible", "locked": true, "points": 1, "schema_version": 3, "solution": false, "task": false}
-# Visible checks for TODO 3: the lecture's numbers.
+# Visible checks for TODO 3: the lecture's numbers (a0 climbs from 9 to 11).
+res = worked_example(q_lecture[0], logged_lecture[0], 0.95, 11.0)
+assert isinstance(res, tuple) and len(res) == 4, "worked_example should return (naive, honest, gap, next_naive)"
+lecture_naive, lecture_honest, lecture_gap, lecture_next_naive = res
+print(f"naive {lecture_naive:.4g}, honest {lecture_honest:.4g}, gap {lecture_gap:.4g}, "
+      f"next naive {lecture_next_naive:.4g}")
 for _name, _want in [("lecture_naive", 8.55), ("lecture_honest", 4.75),
                      ("lecture_gap", 3.8), ("lecture_next_naive", 10.45)]:
     _got = expect_float(globals()[_name], _name)
@@ -276,11 +300,28 @@ def _graders_in_data(rewards, q_next, next_support, terminals, gamma):
 
 _theirs = {_k: globals().get(_k) for _k in ("naive_td_target", "in_data_td_target")}
 naive_td_target, in_data_td_target = _graders_naive, _graders_in_data
+# worked_example on other next states: 3 to 5 actions, some logged, the max usually on an
+# unlogged one (as in the lecture), once on a logged one (gap 0); the climb is above every value.
+_examples = []
+for _A in (3, 4, 5, 4):
+    _row = _rng.normal(4.0, 3.0, size=_A)
+    _lg = _rng.random(_A) < 0.4
+    _lg[_rng.integers(_A)] = True
+    if len(_examples) == 3:
+        _lg[np.argmax(_row)] = True
+    _examples.append((_row, _lg, float(_rng.uniform(0.5, 0.99)), float(_row.max() + _rng.uniform(0.5, 3.0))))
 try:
     _out = overestimation(*_case)
+    _worked = [worked_example(_row.copy(), _lg.copy(), _g, _c) for _row, _lg, _g, _c in _examples]
 finally:
     globals().update(_theirs)
 del _graders_naive, _graders_in_data
+for _i, _res in enumerate(_worked):
+    assert isinstance(_res, tuple) and len(_res) == 4, "worked_example should return (naive, honest, gap, next_naive)"
+    record(f"q3_hidden/worked_example{_i}", np.array([expect_float(_v, "worked_example") for _v in _res]),
+           hint="worked_example differs from the reference on another next state, run with correct TD targets "
+                "(so it is TODO 3's own code): compute each number with your functions from q_row, "
+                "logged_row, gamma and climbed_to, not from the lecture's values")
 _out = expect_array(_out, (_B,), "overestimation")
 assert np.all(_out >= -1e-12), ("overestimation is negative with correct TD targets (TODO 3's own code): "
                                 "it is the naive target minus the in-data one")
@@ -291,6 +332,10 @@ record("q3_hidden/batch", _out, hint="overestimation differs from naive minus in
 _r, _q, _m, _t, _g = _case
 _want = (_r + _g * np.where(_t, 0, _q.max(1))) - (_r + _g * np.where(_t, 0, np.where(_m, _q, -np.inf).max(1)))
 expect_close(_out, _want, "overestimation differs from naive minus in-data target on a random batch")
+for (_row, _lg, _g, _c), _res in zip(_examples, _worked):
+    _n, _h = _g * _row.max(), _g * _row[_lg].max()
+    expect_close(np.array(_res, dtype=float), [_n, _h, _n - _h, _g * _c],
+                 "worked_example differs from the reference on another next state")
 ### END HIDDEN TESTS
 
 # %% [markdown]
@@ -394,8 +439,19 @@ plt.show()
 # The loop the lecture traces:
 # 1. the max picks an OOD action whose Q is an over-optimistic guess;
 # 2. that inflated guess becomes the target for $Q(s,a)$;
-# 3. the approximator *generalises*: pulling $Q(s,a)$ up pulls the unseen actions' values up too;
+# 3. the policy prefers the OOD action: because its Q is now highest, the greedy policy
+#    chooses it even more;
 # 4. offline, nothing ever corrects it, and the next backup starts from a higher fantasy.
+#
+# In fitted Q-iteration the greedy policy is not a separate learner: it *is* the max in
+# the target, $\pi(s') = \arg\max_{a'} Q(s',a')$. So step 3 can be measured: the share of
+# backups whose greedy next action the log never took at $s'$, and how far that pick leads
+# the best logged action. What this lab adds to the lecture's loop is *why* the fantasy
+# climbs from one iteration to the next (the lecture's "the model extrapolates $a_0$ even
+# higher"): the approximator. Every action's value is read off one weight vector, so
+# fitting the logged $Q(s,a)$ to an inflated target moves the weights, and with them the
+# extrapolated values of the actions the log never took. Below you watch both: the values
+# running past anything a policy can earn, and the greedy policy moving off the data.
 #
 # **The data.** A robot in a corridor of 8 cells; reaching the last cell pays 1 and
 # ends the episode. It can move `back` (−1), `wait` (0), `step` (+1) or `jump` (+2).
@@ -403,9 +459,13 @@ plt.show()
 # and `jump` never appear. No return can exceed $r_{\max}/(1-\gamma) = 10$ with $\gamma = 0.9$.
 #
 # **The approximator.** A one-hidden-layer ReLU network with a frozen random first
-# layer: $Q_w(s,a) = \phi(s,a)^\top w$, so each fit is ridge regression
-# $w = (\Phi^\top\Phi + \lambda I)^{-1}\Phi^\top y$. ReLUs extrapolate linearly in the
-# action, which is what real networks do off the data.
+# layer: $Q_w(s,a) = \phi(s,a)^\top w$. Only the last layer $w$ is learned, so each
+# fit of FQI is a regression of the targets $y$ on the logged features
+# $\Phi$ (row $i$ is $\phi(s_i,a_i)^\top$), with a small penalty that keeps $w$ finite:
+#
+# $$w = \arg\min_w \; \sum_{i=1}^{B}\big(y_i - \phi(s_i,a_i)^\top w\big)^2 + \lambda\,\lVert w\rVert^2 .$$
+#
+# ReLUs extrapolate linearly in the action, which is what real networks do off the data.
 
 # %% nbgrader={"grade": false, "grade_id": "fqi_data", "locked": true, "schema_version": 3, "solution": false, "task": false}
 # Given: the logged dataset, its support, and the features.
@@ -433,9 +493,12 @@ def fqi_inputs(data, feature_seed):
 # ### TODO 5 — fitted Q-iteration, naive and in-data
 # Starting from $w = 0$, repeat `n_iters` times: compute the targets from the current
 # $w$ with **your** TD-target function (naive, or in-data when `in_sample=True`), record
-# their mean, then refit $w$ by ridge regression on the logged features.
+# their mean, then refit $w$: the minimiser of the penalised loss above, with
+# $\lambda$ = `ridge`.
 # - $Q_w(s', a') = $ `phi_next @ w` has shape (B, A).
-# - Ridge: `np.linalg.solve(phi_sa.T @ phi_sa + ridge * I, phi_sa.T @ y)`.
+# - The refit is yours to derive: set the gradient of the loss with respect to $w$ to
+#   zero and solve the linear system you get (`np.linalg.solve`, not an inverse). Mind
+#   the factors of 2: both terms have one.
 
 # %% nbgrader={"grade": false, "grade_id": "q5_fitted_q_iteration", "locked": false, "schema_version": 3, "solution": true, "task": false}
 def fitted_q_iteration(phi_sa, phi_next, rewards, terminals, next_support, gamma,
@@ -445,7 +508,8 @@ def fitted_q_iteration(phi_sa, phi_next, rewards, terminals, next_support, gamma
     phi_sa:       (B, H) features of the logged (s, a)
     phi_next:     (B, A, H) features of (s', a') for every action a'
     rewards:      (B,), terminals: (B,) bool, next_support: (B, A) bool
-    gamma, ridge: floats; n_iters: int
+    gamma:        float discount; n_iters: int
+    ridge:        float, the weight lambda of the penalty on |w|^2 in each fit
     in_sample:    False -> naive max over all actions; True -> max over logged actions
     returns:      (w, mean_targets): w (H,) the last fit, mean_targets (n_iters,) the
                   mean TD target used at each iteration (iteration 0 uses w = 0)
@@ -573,6 +637,56 @@ ax.legend(fontsize=8)
 plt.show()
 
 # %% [markdown]
+# Now step 3, on the same run (given): after each naive fit, the greedy action at the next
+# state of every non-terminal logged transition, whether the log ever took it there, and
+# its lead $\max_{a'} Q(s',a') - \max_{a'\,\text{logged}} Q(s',a')$. The cell reruns **your**
+# `fitted_q_iteration` for 1, 2, ... fits to read off each fit's weights.
+
+# %% nbgrader={"grade": false, "grade_id": "fqi_greedy", "locked": true, "schema_version": 3, "solution": false, "task": false}
+# Given: the lecture's step 3 measured: how often the naive greedy policy leaves the data.
+def greedy_off_data(fqi, args, n_fits):
+    """After each of fits 1 ... n_fits of naive FQI (``fqi`` is your fitted_q_iteration),
+    over the non-terminal backups: (share whose greedy next action is unlogged at s',
+    mean lead of the greedy value over the best logged value). Both (n_fits,)."""
+    phi_sa, phi_next, rewards, terminals, next_support, gamma, _, ridge = args
+    live, rows = ~np.asarray(terminals, bool), np.arange(len(rewards))
+    share, lead = np.zeros(n_fits), np.zeros(n_fits)
+    for k in range(1, n_fits + 1):
+        w = np.asarray(fqi(phi_sa, phi_next, rewards, terminals, next_support, gamma, k, ridge,
+                           in_sample=False)[0], dtype=float)
+        q = phi_next @ w                                                      # (B, A)
+        share[k - 1] = np.mean(~next_support[rows, q.argmax(axis=1)][live])
+        lead[k - 1] = np.mean((q.max(axis=1) - np.where(next_support, q, -np.inf).max(axis=1))[live])
+    return share, lead
+
+
+ood_share, ood_lead = greedy_off_data(fitted_q_iteration, fqi_args, N_ITERS)
+print("fit   greedy next action outside the data   its lead over the best logged action")
+for k in [0, 1, 2, 3, 4] + list(range(8, N_ITERS, 4)):
+    print(f"{k + 1:3d}   {ood_share[k]:35.0%}   {ood_lead[k]:36.4g}")
+fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9, 3.2))
+ax1.plot(np.arange(1, N_ITERS + 1), ood_share, "o-", color="tab:orange")
+ax1.set(ylim=(0, 1.05), xlabel="naive FQI fit", ylabel="share of backups",
+        title="greedy next action outside the data")
+ax2.plot(np.arange(1, N_ITERS + 1), np.maximum(ood_lead, 1e-3), "o-", color="tab:orange")
+ax2.set(yscale="log", xlabel="naive FQI fit", ylabel="mean lead",
+        title="how far the OOD pick leads the data")
+plt.tight_layout()
+plt.show()
+
+# %% [markdown]
+# Read the two panels against the lecture's step 3. After the first fit the targets are
+# just the rewards, and at some next states the greedy action is still a logged one. From
+# the third fit on, at least 80% of the backups' max lands on a move the log never took
+# there (at a few next states the pick flips between fits, so the share can alternate), and
+# the share ends higher than it started. A share cannot grow past 100%, so
+# "chooses it even more" shows up in the right panel too: the greedy pick's lead over the
+# best logged action keeps growing, by orders of magnitude (it zig-zags from one fit to the
+# next, but after the fifth fit it is always higher than two fits before). The policy
+# commits to the unseen moves early, then prefers them by an ever larger margin, and it is
+# the approximator's extrapolation, fed by those very backups, that widens the margin.
+
+# %% [markdown]
 # Is that one unlucky network? Repeat with 20 different random first layers (given):
 
 # %% nbgrader={"grade": false, "grade_id": "fqi_seeds", "locked": true, "schema_version": 3, "solution": false, "task": false}
@@ -604,6 +718,17 @@ assert naive_curve[-1] > value_bound, (
     f"got {naive_curve[-1]:.3g}: does your naive target (TODO 1) max over all actions?")
 assert np.all(np.diff(naive_curve[5:]) > 0), ("naive mean targets should keep growing after iteration 5: "
                                               "check TODO 1's target and TODO 5's loop")
+expect_array(ood_share, (N_ITERS,), "ood_share")
+record("q6_spiral/ood_share", ood_share, atol=1e-9,
+       hint="the naive greedy policy's choices on the corridor log differ from the reference: they come from "
+            "your fitted_q_iteration (TODO 5) and naive_td_target (TODO 1); if either failed its checks, fix it first")
+assert ood_share[-1] > ood_share[0] and ood_share[2:].min() >= 0.8, (
+    "the naive greedy next action should leave the data in at least 80% of the backups from the third fit "
+    f"on, and more often at the end than after the first fit; got {np.round(ood_share, 2)}: check that "
+    "TODO 5 returns the weights of its last fit and that TODO 1 maxes over all actions")
+assert np.all(ood_lead[7:] > ood_lead[5:-2]), (
+    "the OOD pick's lead over the best logged action should be higher than two fits before, after the "
+    "fifth fit: check TODO 1's max and TODO 5's loop")
 assert in_data_curve.max() <= value_bound, (
     f"in-data FQI should stay below {value_bound:g}; got {in_data_curve.max():.3g}: "
     "does your in-data target (TODO 2) ignore unlogged actions?")
@@ -616,6 +741,12 @@ expect_close(in_data_curve, _y_ref, "in-data FQI on the corridor log differs fro
 _, _y_ref = _ref_fqi(phi_sa, phi_next, data["rewards"], data["terminals"], next_support,
                      GAMMA, N_ITERS, RIDGE, False)
 expect_close(naive_curve, _y_ref, "naive FQI on the corridor log differs from the reference", rtol=1e-6)
+_live, _rows, _share = ~data["terminals"].astype(bool), np.arange(len(data["actions"])), []
+for _k in range(1, N_ITERS + 1):
+    _q = phi_next @ _ref_fqi(phi_sa, phi_next, data["rewards"], data["terminals"], next_support,
+                             GAMMA, _k, RIDGE, False)[0]
+    _share.append(np.mean(~next_support[_rows, _q.argmax(1)][_live]))
+expect_close(ood_share, _share, "the naive greedy policy's share of OOD picks differs from the reference", atol=1e-9)
 ### END HIDDEN TESTS
 
 # %% [markdown]
@@ -696,7 +827,9 @@ expect_close(answer_next_gap, 0.95 * 11 - 0.95 * 5, "answer_next_gap: the gap is
 # ## What to remember
 # - The leak is one line: the $\max_{a'}$ in the target evaluates actions the log never took.
 # - A max over noisy estimates is biased upward, more so with more actions and more noise.
-# - Offline, that bias compounds through bootstrapping: the death spiral.
+# - Offline, that bias compounds through bootstrapping: the death spiral. The greedy policy
+#   (the max in the target) moves onto the unlogged actions and prefers them by a growing
+#   margin, and the approximator's extrapolation, fitted to those targets, feeds the margin.
 # - Restricting the backup to logged actions keeps the values honest, and is the seed of
 #   every fix in the chapters ahead (constraints, CQL, IQL).
 
