@@ -33,7 +33,7 @@ SEED_ENV = "ORL_GRADING_SEED"
 
 def grading_test(lab: str):
     """The grading test module of ``lab`` (its MUTANTS list): tests/test_<chNN>_grading.py, or
-    the grading test whose LAB is ``lab`` (chapter 2's is tests/test_grading.py)."""
+    the grading test whose LAB is ``lab`` (every chapter now has its test_<chNN>_grading.py)."""
     tests = REPO / "tests"
     if str(tests) not in sys.path:
         sys.path.insert(0, str(tests))

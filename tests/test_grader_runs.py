@@ -12,7 +12,7 @@ import pytest
 
 from autograder.grade import grade_lab, grade_with_nbgrader
 from conftest import LAB, REPO
-from test_grading import MUTANTS, mutate
+from test_ch02_grading import MUTANTS, mutate
 
 SOLUTION = REPO / "solutions" / LAB / f"{LAB}.ipynb"
 BLANK = REPO / "labs" / LAB / f"{LAB}.ipynb"
