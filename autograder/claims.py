@@ -1029,6 +1029,17 @@ def ch07_ten_logs(term) -> bool:
 
 
 
+def ch07_differ(results) -> bool:
+    """Section 6's text on results (S, 2, 2): the logs differ, and the constrained policy's true
+    value is not the same on all ten (a log of LOG_SIZE = 100 sometimes misses a group's
+    least-chosen, top dose)."""
+    return bool(np.ptp(results[:, 1, 1]) > 1e-9)
+
+
+def ch07_logs_differ(term) -> bool:
+    return ch07_differ(ch07_results(term))
+
+
 def ch07_promises_and_doctors(results, doctors: float) -> bool:
     """Section 6's closing text and Question 2 on results (S, 2, 2): on every log the constrained
     policy's promise is off by less than half as much as the greedy one's, and it earns more
@@ -1446,6 +1457,8 @@ CLAIMS = [
     Claim("ch07_showcase", "on the ten logs the constrained policy's promise is off by less than half as much as "
           "the greedy one's, and it earns more than the doctors (section 6, Question 2)",
           ("ch07-log", "ch07-world"), ch07_honest_and_better),
+    Claim("ch07_showcase", "the ten logs differ: the constrained policy's true value is not the same on all "
+          "ten (section 6)", ("ch07-log", "ch07-world"), ch07_logs_differ),
     Claim("ch08_diffuser", "no logged trip passes near both the start and the goal; the optimiser's plan goes "
           "through the wall and, followed, misses the goal", ("data:ch08_denoiser",), ch08_log_fools_the_optimiser),
     Claim("ch08_diffuser", "plans sampled from the trained denoiser reach the goal and stay in free space each at "

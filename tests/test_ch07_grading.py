@@ -35,6 +35,10 @@ MUTANTS = [
      'r = np.asarray(log["rewards"], dtype=float) - np.mean(log["rewards"])'),
     ("q1_no_ridge", "q1", "q1_fit_value_model", _GRAM, "phi.T @ phi"),
     ("q1_ridge_times_n", "q1", "q1_fit_value_model", _GRAM, "phi.T @ phi + ridge * len(r) * np.eye(phi.shape[1])"),
+    # derivations of the gradient that lose the factor 2 of one of L's two terms
+    ("q1_ridge_doubled", "q1", "q1_fit_value_model", _GRAM, "phi.T @ phi + 2 * ridge * np.eye(phi.shape[1])"),
+    ("q1_ridge_halved", "q1", "q1_fit_value_model", _GRAM, "phi.T @ phi + ridge / 2 * np.eye(phi.shape[1])"),
+    ("q1_ridge_sign", "q1", "q1_fit_value_model", _GRAM, "phi.T @ phi - ridge * np.eye(phi.shape[1])"),
     ("q1_first_weight_not_penalised", "q1", "q1_fit_value_model", _GRAM,
      "phi.T @ phi + ridge * np.diag(np.r_[0.0, np.ones(phi.shape[1] - 1)])"),
     ("q1_table_transposed", "q1", "q1_fit_value_model", 'indexing="ij"', 'indexing="xy"'),

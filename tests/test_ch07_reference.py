@@ -43,6 +43,20 @@ def test_the_lecture_assertion_holds_on_every_log_the_notebook_uses(ref):
     assert np.all(cons_true <= world.best_value() + 1e-12)
 
 
+def test_the_ten_logs_differ(ref):
+    """A log of 100 treatments is small enough that the logs differ: the promises move from log to
+    log, and some log misses a group's top prescribed dose, so the constrained policy's true value
+    is not the same on all ten (measured; the claim ch07_logs_differ keeps it true in every term)."""
+    results = ref["results"]
+    assert showcase.LOG_SIZE == 100
+    print(f"\nover the ten logs: greedy true {results[:, 0, 1].min():.3f} .. {results[:, 0, 1].max():.3f}, "
+          f"constrained true {results[:, 1, 1].min():.3f} .. {results[:, 1, 1].max():.3f}, "
+          f"greedy promise {results[:, 0, 0].min():.3f} .. {results[:, 0, 0].max():.3f}")
+    assert len(np.unique(results[:, 1, 1].round(9))) >= 2
+    assert len(np.unique(results[:, 0, 0].round(9))) == len(results)     # every log's model differs
+    assert claims.ch07_differ(results)
+
+
 def test_the_greedy_policy_leaves_the_support_and_the_constrained_one_never_does(ref):
     world, log, q_hat = ref["world"], ref["log"], ref["q_hat"]
     covered = support_of(log, world.n_contexts, world.n_actions)
@@ -68,7 +82,9 @@ def test_the_model_is_right_under_the_data_and_a_fantasy_past_the_limit(ref):
           f"past the limits the model overestimates by {err[showcase.DOSES[None, :] > world.limits[:, None] + 0.1].min():.2f} or more")
     per_decision = np.abs(err[log["observations"], log["actions"]])          # weighted as the log is
     print(f"mean |model - truth| over the logged decisions {per_decision.mean():.3f}")
-    assert np.abs(err[covered]).max() < 0.3 and per_decision.mean() < 0.1
+    # measured on the lecture term's log of 100: max 0.309 (a pair logged a few times), mean 0.058
+    # (it was 0.3 and 0.1 with logs of 300, where every logged pair had more data)
+    assert np.abs(err[covered]).max() < 0.35 and per_decision.mean() < 0.1
     past = showcase.DOSES[None, :] > world.limits[:, None] + 0.1
     assert np.all(err[past] > 1.0)
 

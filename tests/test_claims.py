@@ -67,6 +67,7 @@ def test_the_chapter2_4_6_claims_see_the_worlds_the_labs_draw():
     ref = load_reference("ch07_showcase")
     np.testing.assert_allclose(claims.ch07_results(term), ref["results"], rtol=1e-12, atol=1e-12)
     assert claims.ch07_promises_and_doctors(ref["results"], ref["world"].behaviour_value())
+    assert claims.ch07_differ(ref["results"])
 
 
 def test_the_chapter1_3_5_claims_see_the_worlds_the_labs_draw():
@@ -245,6 +246,12 @@ def test_the_showcase_claim_fails_where_the_text_would_be_false():
     honest_greedy = results.copy()
     honest_greedy[:, 0, 0] = honest_greedy[:, 0, 1] + 0.01                      # greedy's promise barely off
     assert not claims.ch07_promises_and_doctors(honest_greedy, doctors)
+
+
+def test_the_ten_logs_differ_claim_fails_on_identical_logs():
+    results = claims.ch07_results(LECTURE)                                      # (10, 2, 2)
+    assert claims.ch07_differ(results)
+    assert not claims.ch07_differ(np.repeat(results[:1], 10, axis=0))          # ten copies of log 0
 
 
 def test_a_claim_that_no_redraw_can_satisfy_is_named():

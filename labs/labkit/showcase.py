@@ -28,7 +28,8 @@ N_DOSES = 11                                       # dose levels 0, 0.1, ..., 1
 DOSES = np.linspace(0.0, 1.0, N_DOSES)             # (A,) the dose of each action
 CONTEXT_VALUES = np.linspace(-1.0, 1.0, N_CONTEXTS)  # (X,) the number that describes a group
 STEP = float(DOSES[1] - DOSES[0])
-LOG_SIZE = 300                                     # logged decisions per log
+LOG_SIZE = 100                                     # logged decisions per log: small enough that
+                                                   # logs differ (a group's top dose is sometimes missing)
 NOISE_STD = 0.1                                    # std of the noise on every logged reward
 RIDGE = 0.01                                       # the value model's ridge penalty
 TOXICITY = 12.0                                    # reward lost per unit of dose past the limit

@@ -63,7 +63,7 @@ from labkit.term import Choices
 # the outcome improves with the dose up to a *safety limit* of that group; past the limit
 # the drug turns toxic and the outcome collapses. The doctors knew the limits: in each
 # group they only ever prescribed a range of 3 or 4 doses below it (the lower ones more
-# often). So the log, 300 treatments in the course's D4RL-style keys, shows the outcome
+# often). So the log, 100 treatments in the course's D4RL-style keys, shows the outcome
 # rising with the dose, and never shows why the doctors stopped. `log["observations"]`
 # holds the group, `log["actions"]` the dose index, `log["rewards"]` the noisy outcome and
 # `log["action_probs"]` the logger's probability of the logged dose, as logging systems
@@ -94,21 +94,27 @@ plt.show()
 # (group number $x \in [-1, 1]$, dose $d$): $\phi = (1, x, d, x^2, x d, d^2)$. One surface
 # for all groups: what the model learns in one group shapes its guesses in the others.
 # In a one-step problem the value of $(x, a)$ is its expected reward, so the regression
-# target is the **logged reward**. Ridge regression minimises
+# target is the **logged reward**. Ridge regression picks the $w$ that minimises
 #
 # $$L(w) = \sum_{i=1}^N \big(\phi(x_i, a_i)^\top w - r_i\big)^2 + \lambda \lVert w \rVert^2
-# \quad\Rightarrow\quad (\Phi^\top \Phi + \lambda I)\, w = \Phi^\top r,$$
+#        = \lVert \Phi w - r \rVert^2 + \lambda\, w^\top w,$$
 #
-# with $\Phi$ the $N \times F$ matrix of the logged pairs' features (every weight is
-# penalised, the constant one too). A neural network would be fitted by gradient steps
-# instead, and would extrapolate just as freely.
+# with $\Phi$ the $N \times F$ matrix of the logged pairs' features and $r$ the $N$ logged
+# rewards (every weight is penalised, the constant one too). $L$ is a convex quadratic in
+# $w$, so its minimiser is where its gradient is zero, and that condition is a linear
+# system for $w$. A neural network would be fitted by gradient steps on the same kind of
+# loss instead, and would extrapolate just as freely.
 #
 # ### TODO 1 — fit the value model and tabulate it
-# Write `fit_value_model`: solve for $w$ on the log, then return $\hat Q$ for **every**
-# (context, action) pair, logged or not, as an (X, A) table.
+# Derive the $w$ that minimises $L(w)$ (differentiate, set the gradient to zero, and
+# write the result as a linear system $M w = b$), then write `fit_value_model`: solve
+# it on the log and return $\hat Q$ for **every** (context, action) pair, logged or
+# not, as an (X, A) table.
+# - Check your derivation on the toy below before you trust it: with $\lambda = 0$ it
+#   must give ordinary least squares, and the $\lambda$ term must shrink $w$.
 # - `featurize(contexts, actions)` takes integer arrays of one shape and returns that
 #   shape + (F,); `np.meshgrid(..., indexing="ij")` gives every pair, row = context.
-# - Solve the normal equations with `np.linalg.solve` (no explicit inverse needed).
+# - `np.linalg.solve(M, b)` solves a linear system (no explicit inverse needed).
 
 # %% nbgrader={"grade": false, "grade_id": "q1_fit_value_model", "locked": false, "schema_version": 3, "solution": true, "task": false}
 def fit_value_model(log, featurize, n_contexts, n_actions, ridge):
@@ -120,7 +126,7 @@ def fit_value_model(log, featurize, n_contexts, n_actions, ridge):
     n_contexts: int X; n_actions: int A
     ridge:      float lambda >= 0, the penalty on every weight
     returns:    (X, A) float, q_hat[x, a] = featurize(x, a) @ w for every pair, where
-                w (F,) solves (Phi^T Phi + lambda I) w = Phi^T r on the logged pairs
+                w (F,) is the minimiser of the markdown's ridge loss L(w) on the logged pairs
     """
     ### BEGIN SOLUTION
     phi = featurize(log["observations"], log["actions"])                          # (N, F)
@@ -144,12 +150,14 @@ record("q1_visible/line", q)
 expect_array(q, (2, 3), "fit_value_model (rows = contexts, columns = actions)")
 expect_close(q, [[0, 1, 2], [0, 1, 2]], "without ridge the line through the log is q = a, in both contexts "
              "(regress on the logged rewards, not reward / action_probs, and tabulate every (x, a) pair)")
-# With ridge 1: (Phi^T Phi + I) w = Phi^T r is [[5, 4], [4, 7]] w = [4, 6], so w = (4/19, 14/19).
+# With ridge 1 the minimiser of L(w) on this toy is w = (4/19, 14/19) (check it by hand: Phi has
+# rows (1, 0), (1, 1), (1, 1), (1, 2) and r = (0, 1, 1, 2)).
 q = fit_value_model(toy_log, toy_features, 2, 3, 1.0)
 record("q1_visible/ridge", q)
 expect_array(q, (2, 3), "fit_value_model with ridge")
-expect_close(q, np.tile([4 / 19, 18 / 19, 32 / 19], (2, 1)), "with ridge 1 add 1 * I to Phi^T Phi (every "
-             "weight penalised once, not N times): w = (4/19, 14/19), q = w0 + w1 a")
+expect_close(q, np.tile([4 / 19, 18 / 19, 32 / 19], (2, 1)), "with ridge 1 the minimiser of L(w) is "
+             "w = (4/19, 14/19), so q = w0 + w1 a = (4/19, 18/19, 32/19): differentiate both terms of L "
+             "(each gives a factor 2), and the penalty adds lambda once per weight, not N times")
 print("TODO 1: visible checks passed; hidden checks run when your notebook is graded.")
 
 # %% nbgrader={"grade": true, "grade_id": "q1_hidden", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
@@ -563,6 +571,12 @@ plt.show()
 # of offline RL: restricting the policy improves it. One log could be luck, so repeat the
 # showcase on 10 logs of the same doctors (seeds 0 to 9) and count how often both halves
 # hold: the greedy policy's estimate is higher **and** its true reward is lower.
+#
+# The logs really differ. Each holds 100 treatments, a handful per (group, dose), so the
+# fitted surface, and with it every promise, changes from log to log; and the dose the
+# doctors chose least often in a group, the top of their range, is sometimes missing
+# from a log altogether, so there the constrained policy cannot choose it and earns a
+# little less (the table's constrained "true" column is not the same on every log).
 
 # %% nbgrader={"grade": false, "grade_id": "seeds_run", "locked": true, "schema_version": 3, "solution": false, "task": false}
 # Given: the showcase on ten logs, with your compare_policies.
@@ -627,7 +641,10 @@ for _s, _r in zip(SEEDS, results):
 # than half as much as the greedy one's: compare the columns of the table), because every
 # dose it picks has logged outcomes that pinned the model down; the model is still a fit,
 # so the two do not agree exactly. It also beats the doctors on every log, by choosing the
-# best of their doses in every group instead of spreading over the whole range. This is the same
+# best of their doses in every group instead of spreading over the whole range. Where the
+# greedy policy's true value repeats from log to log, its picks are the same on those logs:
+# the noise moves the fitted surface, but its peak stays at the same doses. Its mistake
+# is systematic, not bad luck: ten logs do not average it away. This is the same
 # lesson as the cliff in Lecture 8 (the optimistic max is dangerous when you cannot
 # correct it), but offline it is sharper still, because there is no future interaction
 # at all to wash out the mistake. Policy constraints, CQL and IQL are three different
