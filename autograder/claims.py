@@ -378,6 +378,35 @@ def ch03_volume_without_coverage(term) -> bool:
     return bool(np.all(np.abs(wide_gap[big]) < 0.3) and wide_picks[-1, 2] > narrow_picks[-1, 2] + 1.0)
 
 
+CH03_ENDLESS = 100_000          # cell "more_data_run"'s endless log
+
+
+def ch03_endless_gap() -> float:
+    """The gap (promised - true) of the cubic fitted to support.endless_log(CH03_ENDLESS)."""
+    from labkit import support
+    _, promised, true = ch03_gaps(*support.endless_log(CH03_ENDLESS), sizes=[CH03_ENDLESS])[0]
+    return float(promised - true)
+
+
+def ch03_promise_spread(term) -> np.ndarray:
+    """Cell "more_data_run"'s promise_spread (sizes,): the std of the narrow log's promise over the ten logs."""
+    seed = _ch03_seed(term)
+    runs = np.array([_ch03_log_gaps(seed + rep, "narrow") for rep in range(CH03_REPEATS)])    # (R, sizes, 3)
+    return runs[:, :, 1].std(axis=0)
+
+
+def ch03_settles(narrow_gap, promise_spread, endless_gap: float) -> bool:
+    """The text after cell "q5_more_data" ("Where this differs from the lecture"): at the
+    largest size the narrow log's median gap is within 0.5 of the endless log's gap, and the
+    promise's standard deviation over the ten logs shrinks at least five-fold from the
+    smallest size to the largest."""
+    return bool(abs(narrow_gap[-1] - endless_gap) < 0.5 and promise_spread[-1] * 5 <= promise_spread[0])
+
+
+def ch03_gap_settles(term) -> bool:
+    return ch03_settles(_ch03_medians(_ch03_seed(term), "narrow")[1], ch03_promise_spread(term), ch03_endless_gap())
+
+
 def ch03_pi_beta(actions) -> np.ndarray:
     """The one-state estimate of pi_beta over support.BIN_EDGES, unsmoothed (K,)."""
     from labkit import support
@@ -1419,6 +1448,9 @@ CLAIMS = [
     Claim("ch03_support", "more data of the narrow pi_beta leaves the optimizer's gap above 3 and open, wide "
           "coverage closes it and picks far better (visible check q5_more_data)", ("ch03-log",),
           ch03_volume_without_coverage),
+    Claim("ch03_support", "more data of the narrow pi_beta settles the gap at the endless log's (within 0.5 at "
+          "n = 100,000) while the promise's spread over the ten logs shrinks five-fold (the text after "
+          "q5_more_data)", ("ch03-log",), ch03_gap_settles),
     Claim("ch03_support", "the log's support is one hump; cloning has KL 0, the cautious improver a finite KL, "
           "the greedy policy OOD mass 1 and KL inf (no logged action in its bin)", ("ch03-log",), ch03_shift_table),
     Claim("ch04_policy_constraints", "the greedy policy on the learned Q leaves the data in every state "

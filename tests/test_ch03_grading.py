@@ -65,6 +65,16 @@ MUTANTS = [
      "return float(pi[pi_beta_one_state(actions, bin_edges) <= threshold].sum())"),
     ("q3_kl_log_of_zero", "q3", "q3_shift", _KL_BODY,
      "    return float(np.sum(pi * np.log(pi / pi_beta_hat)))"),
+    # the decisions of TODO 3's zero bins: a bin the log never tried is skipped (the KL turns
+    # finite, as smoothing makes it), or any never-tried bin makes it infinite, used or not
+    ("q3_kl_skips_never_logged", "q3", "q3_shift", _KL_BODY,
+     "    both = (pi > 0) & (pi_beta_hat > 0)\n"
+     "    return float(np.sum(pi[both] * np.log(pi[both] / pi_beta_hat[both])))"),
+    ("q3_kl_inf_where_any_bin_unlogged", "q3", "q3_shift", _KL_BODY,
+     "    used = pi > 0\n"
+     "    if np.any(pi_beta_hat == 0):\n"
+     "        return float(np.inf)\n"
+     "    return float(np.sum(pi[used] * np.log(pi[used] / pi_beta_hat[used])))"),
     ("q3_kl_reversed", "q3", "q3_shift", _KL_BODY,
      "    seen = pi_beta_hat > 0\n"
      "    return float(np.sum(pi_beta_hat[seen] * np.log(pi_beta_hat[seen] / pi[seen])))"),

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import load_reference
+from autograder import claims
 from labkit import support
 
 LAB = "ch03_support"
@@ -74,6 +75,23 @@ def test_more_data_from_the_same_pi_beta_does_not_close_the_gap(ref):
     assert gap[-1] > 0.8 * gap[big][0], "from 1e3 to 1e5 actions the gap does not shrink"
     assert np.all(picks[big, 0] == support.A_MAX), "the optimizer always runs to the edge of the axis"
     assert np.all(picks[big, 2] < -1.5), "where the true reward has collapsed"
+
+
+def test_the_gap_settles_at_the_endless_logs_and_the_promise_grows_confident(ref):
+    """Where the lab differs from the lecture ("diverge further"): the narrow log's gap converges
+    to the gap of an endless log of the same pi_beta instead of growing, while the promise's
+    spread over the ten logs shrinks. Measured on the lecture term: gap 4.33 5.39 6.51 5.53 5.50
+    5.69 5.72 (n = 1e2 .. 1e5), endless 5.77; spread 3.10 .. 0.17."""
+    gap, spread, endless = ref["narrow_gap"], ref["promise_spread"], ref["endless_gap"]
+    print(f"\ngap {np.round(gap, 2).tolist()}, endless {endless:.2f}, promise std {np.round(spread, 3).tolist()}")
+    assert abs(gap[-1] - endless) < 0.5
+    assert spread[-1] * 5 <= spread[0] and np.all(np.diff(spread) < 0)   # ever more confident
+    # the endless log's fit is the limit of long logs: a 1,000,000-action log of the narrow pi_beta agrees
+    a, r = support.sample_log(1_000_000, "narrow", seed=ref["LOG_SEED"])
+    _, promised, true = ref["optimizer_gap"](a, r, support.MODEL_DEGREE, ref["grid"], ref["truth"])
+    assert abs((promised - true) - endless) < 0.1, (promised - true, endless)
+    assert ref["endless_gap"] == pytest.approx(claims.ch03_endless_gap(), rel=1e-8)
+    assert claims.ch03_settles(gap, spread, endless)
 
 
 def test_coverage_closes_the_gap_and_finds_the_true_peak(ref):

@@ -88,6 +88,10 @@ def test_the_chapter1_3_5_claims_see_the_worlds_the_labs_draw():
     more = claims.ch03_more_data(term)
     for key in ("narrow_gap", "wide_gap", "narrow_picks", "wide_picks"):
         np.testing.assert_allclose(more[key], ref[key], rtol=1e-8, atol=1e-9, err_msg=key)
+    np.testing.assert_allclose(claims.ch03_promise_spread(term), ref["promise_spread"], rtol=1e-8, atol=1e-9)
+    np.testing.assert_allclose(claims.ch03_endless_gap(), ref["endless_gap"], rtol=1e-8)
+    assert claims.ch03_gap_settles(term) == claims.ch03_settles(ref["narrow_gap"], ref["promise_spread"],
+                                                                ref["endless_gap"])
     world = claims.ch03_world(term)
     np.testing.assert_allclose(world["pi_beta"], ref["pi_beta_hat"], rtol=1e-12)
     np.testing.assert_array_equal(world["support"], ref["support_bins"])
@@ -252,6 +256,15 @@ def test_the_ten_logs_differ_claim_fails_on_identical_logs():
     results = claims.ch07_results(LECTURE)                                      # (10, 2, 2)
     assert claims.ch07_differ(results)
     assert not claims.ch07_differ(np.repeat(results[:1], 10, axis=0))          # ten copies of log 0
+
+
+def test_the_more_data_settles_claim_fails_where_the_text_would_be_false():
+    more, spread = claims.ch03_more_data(LECTURE), claims.ch03_promise_spread(LECTURE)
+    gap, endless = more["narrow_gap"], claims.ch03_endless_gap()
+    assert claims.ch03_settles(gap, spread, endless)
+    assert not claims.ch03_settles(gap + 0.6, spread, endless)                 # still moving at 100,000
+    assert not claims.ch03_settles(gap, np.full_like(spread, spread[0]), endless)   # no more confident
+    assert not claims.ch03_settles(gap, spread[::-1], endless)
 
 
 def test_a_claim_that_no_redraw_can_satisfy_is_named():

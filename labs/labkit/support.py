@@ -92,6 +92,20 @@ def sample_log(n: int, coverage: str = "narrow", seed: int = 0):
     return actions, rewards
 
 
+def endless_log(n: int = 20_000):
+    """What an endless log of the narrow pi_beta tends to: (actions (n,), rewards (n,)).
+
+    The actions are n evenly spaced quantiles of pi_beta (so they are spread over the hump
+    exactly as an endless log's are) and the rewards are their true rewards, without noise
+    (an endless log's noise averages out). A model fitted to it is the limit of the models
+    fitted to ever longer logs of the same pi_beta.
+    """
+    fine = np.linspace(A_MIN, A_MAX, 20_001)
+    cdf = (_hump_cdf(fine) - _hump_cdf(A_MIN)) / _HUMP_MASS            # (fine,) from 0 to 1
+    actions = np.interp((np.arange(n) + 0.5) / n, cdf, fine)
+    return actions, true_reward(actions)
+
+
 @functools.lru_cache(maxsize=None)
 def _demo_model() -> np.polynomial.Polynomial:
     # numpy's own least-squares polynomial, not a features matrix: labkit holds no copy of a

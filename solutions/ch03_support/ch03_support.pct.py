@@ -340,15 +340,20 @@ plt.show()
 # - the **OOD mass**: the probability $\pi$ puts on out-of-support bins,
 #   $\sum_{k \,:\, \hat\pi_\beta(k) < \text{threshold}} \pi(k)$;
 # - the **KL divergence** $D_{KL}(\pi \,\|\, \hat\pi_\beta) = \sum_k \pi(k) \log \frac{\pi(k)}{\hat\pi_\beta(k)}$.
-#   The rule for zeros: a bin the policy never uses contributes $0 \log 0 = 0$,
-#   whatever $\hat\pi_\beta$ is there; a bin the policy uses but the log **never**
-#   tried ($\hat\pi_\beta(k) = 0$) makes the divergence infinite. Return `np.inf` then.
+#
+# The formula's terms are not all defined: a bin can have $\pi(k) = 0$, or
+# $\hat\pi_\beta(k) = 0$, or both. Deciding what such a bin contributes is part of the
+# job, and it is where the KL earns its keep as a measure of distributional shift.
 #
 # ### TODO 3 — two measures of distributional shift
 # Write `ood_mass` and `kl_to_behavior`, using your `in_support` and `pi_beta_one_state`
 # (the unsmoothed estimate: `smoothing` left at 0).
 # - The OOD mass weighs bins by the **policy's** probabilities, not the log's.
-# - Natural log; do not let `0 * log 0` turn into `nan`.
+# - For the KL (natural log), decide what each kind of zero bin contributes. Two guides
+#   that agree: the limit of a term $p \log(p / q)$ as $p \to 0$ (with $q$ fixed, or
+#   $q = 0$ too), and as $q \to 0$ with $p > 0$; and what the number should tell you
+#   about a policy that acts where the log never did. Check your decision on the toy
+#   cases below (work them out by hand first).
 
 # %% nbgrader={"grade": false, "grade_id": "q3_shift", "locked": false, "schema_version": 3, "solution": true, "task": false}
 def ood_mass(pi, actions, bin_edges, threshold):
@@ -369,8 +374,7 @@ def kl_to_behavior(pi, actions, bin_edges):
 
     pi:        (K,) float, the policy's probability of each bin (sums to 1)
     actions, bin_edges: the log, as in in_support
-    returns:   float >= 0; np.inf if pi uses a bin the log never tried.
-               Bins with pi = 0 contribute 0.
+    returns:   float in [0, inf] (np.inf is a float), never nan
     """
     ### BEGIN SOLUTION
     pi = np.asarray(pi, dtype=float)
@@ -634,7 +638,11 @@ for _a, _r, _deg, _truth, _res in _cases:
 # let the optimizer pick over the whole axis and compare the promise with the truth.
 # Then repeat with a logger that tried *every* action (uniform over the axis): the same
 # sizes, the same model, wider coverage. Each size is run on 10 independent logs and the
-# table shows the medians (given).
+# table shows the medians (given). Two more columns for the narrow logger: how much the
+# promise varies over the 10 logs (its standard deviation, the model's confidence), and,
+# below the table, the gap of an *endless* log of the same $\pi_\beta$ (its actions
+# spread over the hump as an endless log's are, its rewards without noise), where ever
+# longer logs are heading.
 
 # %% nbgrader={"grade": false, "grade_id": "more_data_run", "locked": true, "schema_version": 3, "solution": false, "task": false}
 # Given: the "more data" experiment, with your optimizer_gap.
@@ -654,12 +662,17 @@ narrow_picks, wide_picks = np.median(runs["narrow"], axis=0), np.median(runs["wi
 narrow_gap = np.median(runs["narrow"][:, :, 1] - runs["narrow"][:, :, 2], axis=0)              # (S,)
 wide_gap = np.median(runs["wide"][:, :, 1] - runs["wide"][:, :, 2], axis=0)
 
-print("                 narrow pi_beta (the hump)        wide coverage (every action)")
-print("     n     pick  promised   true    gap      pick  promised   true    gap")
+promise_spread = runs["narrow"][:, :, 1].std(axis=0)             # (S,) over the 10 logs
+_pick, _promised, _true = optimizer_gap(*support.endless_log(100_000), support.MODEL_DEGREE, grid, truth)
+endless_gap = _promised - _true
+
+print("                 narrow pi_beta (the hump)                      wide coverage (every action)")
+print("     n     pick  promised   true    gap  promise std      pick  promised   true    gap")
 for j, n in enumerate(SIZES):
     print(f"{n:6d}   {narrow_picks[j, 0]:6.2f} {narrow_picks[j, 1]:8.2f} {narrow_picks[j, 2]:7.2f} "
-          f"{narrow_gap[j]:6.2f}    {wide_picks[j, 0]:6.2f} {wide_picks[j, 1]:8.2f} {wide_picks[j, 2]:7.2f} "
-          f"{wide_gap[j]:6.2f}")
+          f"{narrow_gap[j]:6.2f} {promise_spread[j]:12.3f}    {wide_picks[j, 0]:6.2f} {wide_picks[j, 1]:8.2f} "
+          f"{wide_picks[j, 2]:7.2f} {wide_gap[j]:6.2f}")
+print(f"an endless narrow log: pick {_pick:.2f}, promised {_promised:.2f}, true {_true:.2f}, gap {endless_gap:.2f}")
 print(f"best true reward anywhere: {truth.max():.2f} at a = {grid[np.argmax(truth)]:.2f}")
 fig, ax = plt.subplots(figsize=(6.5, 3.6), layout="constrained")
 support.plot_more_data(ax, SIZES, narrow_picks[:, 1:], wide_picks[:, 1:], truth.max())
@@ -701,10 +714,29 @@ for _cov, _gap in (("narrow", narrow_gap), ("wide", wide_gap)):
 ### END HIDDEN TESTS
 
 # %% [markdown]
-# The lecture shows the same thing on a log scale: as you add data, the model's
-# promise and the reward actually obtained do not come together, because more data of
-# the same wrong distribution still leaves the OOD actions unsupported. The optimizer
-# always finds the gap. A billion miles of highway driving still contains almost no
+# As you add data, the model's promise and the reward actually obtained do not come
+# together, because more data of the same wrong distribution still leaves the OOD
+# actions unsupported. The optimizer always finds the gap.
+#
+# **Where this differs from the lecture.** The lecture's log-scale plot has the two
+# curves *diverge further* as data grows. This lab's do not keep diverging: at small
+# sizes the median gap may rise or fall (each log's promise is still far from the
+# others': look at its spread), and at large sizes it settles at the endless log's gap
+# (printed below the table; at the largest size the median is within 0.5 of it). It
+# converges; it does not keep growing. The reason is the setting. Here the
+# model class is fixed (a cubic) and the problem has one step: as the log grows, the
+# least-squares fit converges to the one cubic that best matches the truth *under the
+# hump*, and that cubic still extrapolates wildly outside it. So the gap converges to
+# that limit's error, which no volume of hump data can change. What more data does
+# change is the model's confidence: the spread of its promise over the ten logs shrinks
+# at least five-fold from the smallest log size to the largest. Same wrong answer, given
+# ever more consistently. A gap that keeps *growing* with the data needs something that
+# grows with it, which this world does not have: for instance a learner that fits a more
+# flexible model to a bigger log, or, in Q-learning, a max that feeds each overestimate
+# into the next target (chapter 2's spiral). Either way, the lecture's point stands:
+# volume does not close the gap.
+#
+# A billion miles of highway driving still contains almost no
 # examples of swerving hard left at 70 mph, so a value function will still happily
 # over-value "swerve hard left", and the policy will still chase it.
 #
