@@ -420,6 +420,35 @@ def ch03_volume_without_coverage(term) -> bool:
     return bool(np.all(np.abs(wide_gap[big]) < 0.3) and wide_picks[-1, 2] > narrow_picks[-1, 2] + 1.0)
 
 
+CH03_ENDLESS = 100_000          # cell "more_data_run"'s endless log
+
+
+def ch03_endless_gap() -> float:
+    """The gap (promised - true) of the cubic fitted to support.endless_log(CH03_ENDLESS)."""
+    from labkit import support
+    _, promised, true = ch03_gaps(*support.endless_log(CH03_ENDLESS), sizes=[CH03_ENDLESS])[0]
+    return float(promised - true)
+
+
+def ch03_promise_spread(term) -> np.ndarray:
+    """Cell "more_data_run"'s promise_spread (sizes,): the std of the narrow log's promise over the ten logs."""
+    seed = _ch03_seed(term)
+    runs = np.array([_ch03_log_gaps(seed + rep, "narrow") for rep in range(CH03_REPEATS)])    # (R, sizes, 3)
+    return runs[:, :, 1].std(axis=0)
+
+
+def ch03_settles(narrow_gap, promise_spread, endless_gap: float) -> bool:
+    """The text after cell "q5_more_data" ("Where this differs from the lecture"): at the
+    largest size the narrow log's median gap is within 0.5 of the endless log's gap, and the
+    promise's standard deviation over the ten logs shrinks at least five-fold from the
+    smallest size to the largest."""
+    return bool(abs(narrow_gap[-1] - endless_gap) < 0.5 and promise_spread[-1] * 5 <= promise_spread[0])
+
+
+def ch03_gap_settles(term) -> bool:
+    return ch03_settles(_ch03_medians(_ch03_seed(term), "narrow")[1], ch03_promise_spread(term), ch03_endless_gap())
+
+
 def ch03_pi_beta(actions) -> np.ndarray:
     """The one-state estimate of pi_beta over support.BIN_EDGES, unsmoothed (K,)."""
     from labkit import support
@@ -1117,6 +1146,17 @@ def ch07_ten_logs(term) -> bool:
 
 
 
+def ch07_differ(results) -> bool:
+    """Section 6's text on results (S, 2, 2): the logs differ, and the constrained policy's true
+    value is not the same on all ten (a log of LOG_SIZE = 100 sometimes misses a group's
+    least-chosen, top dose)."""
+    return bool(np.ptp(results[:, 1, 1]) > 1e-9)
+
+
+def ch07_logs_differ(term) -> bool:
+    return ch07_differ(ch07_results(term))
+
+
 def ch07_promises_and_doctors(results, doctors: float) -> bool:
     """Section 6's closing text and Question 2 on results (S, 2, 2): on every log the constrained
     policy's promise is off by less than half as much as the greedy one's, and it earns more
@@ -1501,6 +1541,9 @@ CLAIMS = [
     Claim("ch03_support", "more data of the narrow pi_beta leaves the optimizer's gap above 3 and open, wide "
           "coverage closes it and picks far better (visible check q5_more_data)", ("ch03-log",),
           ch03_volume_without_coverage),
+    Claim("ch03_support", "more data of the narrow pi_beta settles the gap at the endless log's (within 0.5 at "
+          "n = 100,000) while the promise's spread over the ten logs shrinks five-fold (the text after "
+          "q5_more_data)", ("ch03-log",), ch03_gap_settles),
     Claim("ch03_support", "the log's support is one hump; cloning has KL 0, the cautious improver a finite KL, "
           "the greedy policy OOD mass 1 and KL inf (no logged action in its bin)", ("ch03-log",), ch03_shift_table),
     Claim("ch04_policy_constraints", "the greedy policy on the learned Q leaves the data in every state "
@@ -1542,6 +1585,8 @@ CLAIMS = [
     Claim("ch07_showcase", "on the ten logs the constrained policy's promise is off by less than half as much as "
           "the greedy one's, and it earns more than the doctors (section 6, Question 2)",
           ("ch07-log", "ch07-world"), ch07_honest_and_better),
+    Claim("ch07_showcase", "the ten logs differ: the constrained policy's true value is not the same on all "
+          "ten (section 6)", ("ch07-log", "ch07-world"), ch07_logs_differ),
     Claim("ch08_diffuser", "no logged trip passes near both the start and the goal; the optimiser's plan goes "
           "through the wall and, followed, misses the goal", ("data:ch08_denoiser",), ch08_log_fools_the_optimiser),
     Claim("ch08_diffuser", "plans sampled from the trained denoiser reach the goal and stay in free space each at "
