@@ -545,6 +545,103 @@ def ch04_bcq_thresholds(term) -> bool:
                 and w["bcq_ood"][i1] == 0.0 and w["bcq_greedy"][i4])
 
 
+# Chapter 4, section 8: the corridor (constraints.make_mdp, sample_mdp_log from the salts
+# "ch04-mdp" and "ch04-mdp-log"), fitted Q-iteration as cell "q9_spiral" runs it with the
+# naive target (every action allowed) and the constrained one (TODO 5: the max over the actions
+# the log took at the next state), written here again.
+def _ch04_target(data, q, allowed, gamma) -> np.ndarray:
+    v = np.where(allowed, q, -np.inf).max(axis=1)                          # (S,)
+    return data["rewards"] + gamma * np.where(data["terminals"], 0.0, v[data["next_observations"]])
+
+
+_CH04_MDPS: dict = {}
+
+
+def ch04_mdp_world(term) -> dict:
+    """The corridor's two backups in ``term``: curves of the largest logged-pair Q per iteration,
+    the promise from cell 0 and the true return of each final greedy policy."""
+    from labkit.term import term_seed
+    key = (term_seed("ch04-mdp", term), term_seed("ch04-mdp-log", term))
+    if key not in _CH04_MDPS:
+        from labkit import constraints as C
+        mdp = C.make_mdp(term)
+        data = C.sample_mdp_log(mdp, term=term)
+        in_data = np.zeros_like(mdp["logged"])
+        in_data[data["observations"], data["actions"]] = True
+        support = in_data.copy()
+        support[C.GOAL] = True
+        out = {"in_data": in_data, "narrow": mdp["narrow"]}
+        for name, allowed in (("naive", np.ones_like(in_data)), ("constrained", support)):
+            qs = C.run_fqi(data, _ch04_target, allowed)
+            policy = np.argmax(np.where(allowed, qs[-1], -np.inf), axis=1)
+            out[name] = {"curve": np.where(in_data, qs, -np.inf).max(axis=(1, 2)),
+                         "promise": float(qs[-1][0, policy[0]]),
+                         "true": float(C.mdp_true_values(mdp, policy)[0]),
+                         "policy": policy}
+        _CH04_MDPS[key] = out
+        if len(_CH04_MDPS) > 4096:
+            _CH04_MDPS.clear()
+    return _CH04_MDPS[key]
+
+
+def ch04_backup_spirals(term) -> bool:
+    """Cell "q9_spiral" (visible check) and the text after it: the naive backup grows at every
+    iteration from the second on, passes r_max / (1 - gamma) = 10 within ten iterations and ends
+    above it; the constrained backup never exceeds it; the naive greedy policy earns less than 0
+    from cell 0, the constrained one keeps its promise (within 0.1) and earns more."""
+    from labkit import constraints as C
+    w = ch04_mdp_world(term)
+    bound = 1.0 / (1.0 - C.MDP_GAMMA)
+    naive, cons = w["naive"], w["constrained"]
+    return bool(np.all(np.diff(naive["curve"][2:]) > 0) and naive["curve"][10] > bound
+                and naive["curve"][-1] > bound and np.all(cons["curve"] <= bound)
+                and naive["true"] < 0.0 and abs(cons["promise"] - cons["true"]) < 0.1
+                and cons["true"] > naive["true"])
+
+
+# Chapter 4, section 9: the mixed bandit (constraints.make_mixed_problem, sample_mixed_log
+# from "ch04-mixed" and "ch04-mixed-log"), measured as cell "mixed_sweep" does.
+CH04_M_COUNT = 20
+_CH04_MIXED: dict = {}
+
+
+def ch04_mixed_world(term) -> dict:
+    from labkit.term import term_seed
+    key = (term_seed("ch04-mixed", term), term_seed("ch04-mixed-log", term))
+    if key not in _CH04_MIXED:
+        from labkit import constraints as C
+        problem = C.make_mixed_problem(term)
+        q_hat, _ = C.fit_q(problem, C.sample_mixed_log(problem, term=term))
+        pb, q_true = problem["pi_beta"], problem["q_true"]
+        per_state = np.sum(ch04_leashed(pb, q_hat) * q_true[None], axis=-1)        # (E, S)
+        rule_eps = np.maximum(0.0, np.log(problem["n"] / CH04_M_COUNT))
+        rule = np.concatenate([ch04_leashed(pb[s:s + 1], q_hat[s:s + 1], [rule_eps[s]])[0]
+                               for s in range(len(pb))])
+        glob = per_state.mean(axis=1)
+        _CH04_MIXED[key] = {
+            "broad": problem["broad"], "per_state": per_state, "global": glob,
+            "best_global": int(np.argmax(glob)), "best_eps": CH04_EPSILONS[np.argmax(per_state, axis=0)],
+            "rule": float(np.mean(np.sum(rule * q_true, axis=1))), "oracle": float(per_state.max(axis=0).mean()),
+            "imitation": float(np.mean(np.sum(pb * q_true, axis=1)))}
+        if len(_CH04_MIXED) > 4096:
+            _CH04_MIXED.clear()
+    return _CH04_MIXED[key]
+
+
+def ch04_global_eps_crude(term) -> bool:
+    """Cell "mixed_sweep" and the text after it: every broad state's best epsilon is longer
+    than every narrow state's and than the best global epsilon, which is longer than the best
+    of at least two of the three narrow states; the per-state rule log(n(s) / 20) earns more
+    than the best global epsilon (by at least 0.05) and is within 0.1 of the per-state oracle;
+    the best global epsilon beats imitation."""
+    w = ch04_mixed_world(term)
+    g = CH04_EPSILONS[w["best_global"]]
+    broad, narrow = w["best_eps"][w["broad"]], np.sort(w["best_eps"][~w["broad"]])
+    return bool(broad.min() > narrow.max() and broad.min() > g > narrow[-2]
+                and w["rule"] > w["global"][w["best_global"]] + 0.05
+                and w["oracle"] - w["rule"] < 0.1 and w["global"][w["best_global"]] > w["imitation"])
+
+
 # --- Chapter 5: CQL ----------------------------------------------------------------------
 # The world exactly as the lab's cell "grid_logs" draws it: N_LOGS = 5 pairs of seeds from
 # term_rng("ch05-gridworld-logs"), each a log (cql.gridworld_dataset) and a table of guesses
@@ -1418,6 +1515,13 @@ CLAIMS = [
           "sweet spot the true return falls to the greedy collapse", ("ch04-problem", "ch04-log"), ch04_too_loose),
     Claim("ch04_policy_constraints", "BCQ at threshold 0.1 beats threshold 1 in support, and at 1e-4 it is "
           "the greedy policy again", ("ch04-problem", "ch04-log"), ch04_bcq_thresholds),
+    Claim("ch04_policy_constraints", "on the corridor the naive backup grows every iteration past r_max/(1-gamma) "
+          "(within ten), the constrained one stays under it; the naive greedy policy earns < 0, the constrained one "
+          "its promise (visible check q9_spiral)", ("ch04-mdp", "ch04-mdp-log"), ch04_backup_spirals),
+    Claim("ch04_policy_constraints", "broad states' best epsilon > narrow states' and the best global one, which is longer than most "
+          "narrow states' best; "
+          "the per-state rule log(n/20) beats the best global epsilon by 0.05, within 0.1 of the oracle",
+          ("ch04-mixed", "ch04-mixed-log"), ch04_global_eps_crude),
     Claim("ch05_cql", "on the gridworld logs naive FQI never reaches the goal; tabular CQL (alpha 0.3) beats it "
           "on every log and BC on average, never below BC (visible check q5_gridworld)",
           ("ch05-gridworld-logs",), ch05_cql_wins),

@@ -15,8 +15,9 @@ LAB = "ch04_policy_constraints"
 # and the improvement step (q2), but only its visible checks run the student's (its hidden
 # checks swap in the grader's); the leash table (q5) runs all three; the numeric question
 # (q7) is answered with the KL.
+# The two backups (q9) run the constrained target (q8).
 DOWNSTREAM = {"q1": {"q3_visible", "q5", "q7"}, "q2": {"q3_visible", "q5"}, "q3": {"q5"}, "q4": set(),
-              "q6": set(), "q7": set()}
+              "q6": set(), "q7": set(), "q8": {"q9"}}
 
 _KL_TERMS = "terms = np.where(p > 0, p * np.log(p / q), 0.0)"
 _KL_SUM = "return np.sum(terms, axis=-1)"
@@ -27,6 +28,9 @@ _KL_AT = "return float(kl_divergence(kl_improvement(pi_beta, q, np.exp(log_lam))
 _RATIO = "ratio = pi_beta / pi_beta.max(axis=-1, keepdims=True)"
 _ALLOWED = "allowed = ratio >= threshold"
 _BEST = "best = np.argmax(np.where(allowed, q, -np.inf), axis=-1)"
+_NEXT = 's_next = np.asarray(batch["next_observations"])'
+_MASKED_MAX = "best_next = np.where(allowed[s_next], q[s_next], -np.inf).max(axis=1)"
+_DONE = "gamma * np.where(done, 0.0, best_next)"
 
 # (student id, TODO, cell grade_id, text in the reference, the wrong version)
 MUTANTS = [
@@ -62,6 +66,17 @@ MUTANTS = [
     ("q4_no_filter", "q4", "q4_bcq_filtered_greedy", _BEST, "best = np.argmax(q, axis=-1)"),
     ("q4_ties_to_the_highest_index", "q4", "q4_bcq_filtered_greedy", _BEST,
      "best = q.shape[-1] - 1 - np.argmax(np.where(allowed, q, -np.inf)[..., ::-1], axis=-1)"),
+    ("q8_naive_max_over_every_action", "q8", "q8_constrained_target", _MASKED_MAX,
+     "best_next = q[s_next].max(axis=1)"),
+    ("q8_mask_of_the_current_state", "q8", "q8_constrained_target", _MASKED_MAX,
+     'best_next = np.where(allowed[np.asarray(batch["observations"])], q[s_next], -np.inf).max(axis=1)'),
+    ("q8_bootstraps_from_the_current_state", "q8", "q8_constrained_target", _NEXT,
+     's_next = np.asarray(batch["observations"])'),
+    ("q8_ignores_terminals", "q8", "q8_constrained_target", _DONE, "gamma * best_next"),
+    ("q8_masks_with_zero", "q8", "q8_constrained_target", _MASKED_MAX,
+     "best_next = np.where(allowed[s_next], q[s_next], 0.0).max(axis=1)"),
+    ("q8_mean_over_the_allowed_actions", "q8", "q8_constrained_target", _MASKED_MAX,
+     "best_next = np.where(allowed[s_next], q[s_next], 0.0).sum(axis=1) / allowed[s_next].sum(axis=1)"),
     ("q6_wrong_letter", "q6", "q6_answer", 'answer_constraint = Q_CONSTRAINT.letter("restrict")',
      'answer_constraint = Q_CONSTRAINT.letter("penalise")'),
     ("q7_kl_of_the_mode", "q7", "q7_answer", "answer_greedy_kl = float(kl_divergence(greedy[0], pi_beta[0]))",
@@ -77,13 +92,14 @@ def graded(tmp_path_factory):
 def test_every_graded_cell_is_a_column(graded):
     row = graded["reference"]
     assert set(cells(row)) == {"q1_visible", "q1_hidden", "q2_visible", "q2_hidden", "q3_visible", "q3_hidden",
-                               "q4_visible", "q4_hidden", "q5_leash_table", "q6_check", "q7_check"}, row
+                               "q4_visible", "q4_hidden", "q5_leash_table", "q6_check", "q7_check",
+                               "q8_visible", "q8_hidden", "q9_spiral"}, row
 
 
 def test_reference_scores_full_marks(graded):
     row = graded["reference"]
     assert row["status"] == "graded", row
-    assert float(row["total"]) == float(row["max"]) == 16, row
+    assert float(row["total"]) == float(row["max"]) == 21, row
 
 
 def test_blank_lab_scores_zero_without_crashing(graded):
@@ -118,6 +134,19 @@ def test_mistakes_in_the_building_blocks_break_the_leash_table(graded):
     for student, todo, *_ in MUTANTS:
         if todo in ("q1", "q2", "q3") and student not in harmless:
             assert cells(graded[student])["q5_leash_table"] == 0, student
+
+
+def test_a_naive_or_misplaced_leash_breaks_the_two_backups(graded):
+    """The naive max, a mask of the wrong state and a bootstrap from the wrong state change
+    the corridor's curves. (Ignoring terminals or masking with 0 changes nothing there: the
+    dock's row is 0 and every logged value is >= 0; the hidden check's negative Q values and
+    terminals catch them.)"""
+    for student in ("q8_naive_max_over_every_action", "q8_mask_of_the_current_state",
+                    "q8_bootstraps_from_the_current_state", "q8_mean_over_the_allowed_actions"):
+        assert cells(graded[student])["q9_spiral"] == 0, student
+    for student in ("q8_ignores_terminals", "q8_masks_with_zero"):
+        got = cells(graded[student])
+        assert got["q9_spiral"] == 2 and got["q8_hidden"] == 0, (student, got)
 
 
 def test_hidden_checks_catch_what_visible_checks_miss(graded):

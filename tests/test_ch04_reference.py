@@ -144,6 +144,104 @@ def test_the_question_answer_follows_the_term(ref):
     assert ref["answer_constraint"] == q.letter("restrict") and sorted(q.keys) == sorted(q.options)
 
 
+def _optimal_in_data(mdp, in_data, gamma, iters=2000):
+    """The optimal values of the logged sub-MDP (only logged pairs, true rewards), by value
+    iteration to convergence: what a sealed backup must converge to on a deterministic log."""
+    q = np.zeros(in_data.shape)
+    for _ in range(iters):
+        v = np.where(in_data, q, -np.inf).max(axis=1)
+        v[constraints.GOAL] = 0.0
+        q = mdp["reward"] + gamma * np.where(mdp["next_state"] == constraints.GOAL, 0.0, v[mdp["next_state"]])
+    return np.where(in_data, q, 0.0)
+
+
+def _backups(ref, term=None):
+    mdp = constraints.make_mdp(term)
+    data = constraints.sample_mdp_log(mdp, term=term)
+    in_data = np.zeros_like(mdp["logged"])
+    in_data[data["observations"], data["actions"]] = True
+    support = in_data.copy()
+    support[constraints.GOAL] = True
+    naive = constraints.run_fqi(data, ref["constrained_target"], np.ones_like(in_data))
+    cons = constraints.run_fqi(data, ref["constrained_target"], support)
+    return mdp, data, in_data, support, naive, cons
+
+
+def test_the_naive_backup_spirals_and_the_constrained_one_converges_to_the_data(ref):
+    bound = 1.0 / (1.0 - constraints.MDP_GAMMA)
+    naive, cons = ref["naive_curve"], ref["constrained_curve"]
+    assert np.all(np.diff(naive[2:]) > 0) and naive[10] > bound and naive[-1] > 100 * bound
+    # the spiral's rate: each iteration multiplies the error by about gamma * (1 + EXTRA_OPTIMISM)
+    rate = naive[-1] / naive[-2]
+    assert rate == pytest.approx(constraints.MDP_GAMMA * (1 + constraints.EXTRA_OPTIMISM), rel=0.02), rate
+    assert np.all(cons <= bound)
+    mdp, data, in_data, support, _, q = _backups(ref)
+    np.testing.assert_array_equal(in_data, ref["in_data"])
+    want = _optimal_in_data(mdp, in_data, constraints.MDP_GAMMA)
+    assert np.abs(np.where(in_data, q[-1] - want, 0.0)).max() < constraints.MDP_GAMMA ** 40 * bound
+    assert ref["naive_true"] < 0 < ref["constrained_true"]
+    assert ref["constrained_q"][-1][0, ref["constrained_policy"][0]] == pytest.approx(ref["constrained_true"], abs=0.1)
+    # the naive greedy policy takes a move the log never made in a narrow cell
+    narrow = np.flatnonzero(mdp["narrow"])
+    assert not in_data[narrow, ref["naive_policy"][narrow]].all()
+    print("\n".join(f"iteration {k:2d}: naive {naive[k]:9.2f}  constrained {cons[k]:5.2f}" for k in (1, 5, 10, 20, 40)))
+    print(f"from cell 0: naive earns {ref['naive_true']:.2f}, constrained {ref['constrained_true']:.2f}")
+
+
+@pytest.mark.parametrize("term", OTHER_TERMS)
+def test_the_backups_in_other_terms(ref, term):
+    t = parse_term(term)
+    mdp, data, in_data, support, naive, cons = _backups(ref, t)
+    assert not np.array_equal(mdp["reward"], constraints.make_mdp()["reward"]), "another term, other numbers"
+    bound = 1.0 / (1.0 - constraints.MDP_GAMMA)
+    curve = lambda qs: np.where(in_data, qs, -np.inf).max(axis=(1, 2))
+    assert curve(naive)[-1] > 100 * bound and np.all(np.diff(curve(naive)[2:]) > 0)
+    assert np.all(curve(cons) <= bound)
+    want = _optimal_in_data(mdp, in_data, constraints.MDP_GAMMA)
+    assert np.abs(np.where(in_data, cons[-1] - want, 0.0)).max() < 0.2
+
+
+def _mixed(ref, problem, q_hat):
+    pb, qt = problem["pi_beta"], problem["q_true"]
+    per_state = np.array([np.sum(ref["leash_policy"](pb, q_hat, e) * qt, axis=1) for e in ref["EPSILONS"]])
+    rule_eps = np.maximum(0.0, np.log(problem["n"] / ref["M_COUNT"]))
+    rule = np.concatenate([ref["leash_policy"](pb[s:s + 1], q_hat[s:s + 1], rule_eps[s]) for s in range(len(pb))])
+    return per_state, constraints.policy_return(rule, qt)
+
+
+def assert_one_leash_is_crude(per_state, rule_true, broad, epsilons, imitation):
+    glob = per_state.mean(axis=1)
+    g = epsilons[int(np.argmax(glob))]
+    best = epsilons[np.argmax(per_state, axis=0)]
+    assert best[broad].min() > best[~broad].max(), f"broad states want a longer leash: {best}"
+    assert best[broad].min() > g > np.sort(best[~broad])[-2], (g, best)
+    assert rule_true > glob.max() + 0.05, "the per-state rule beats the best global epsilon"
+    assert per_state.max(axis=0).mean() - rule_true < 0.1 and glob.max() > imitation
+
+
+def test_one_global_epsilon_is_crude(ref):
+    per_state, rule_true = _mixed(ref, ref["mixed"], ref["mixed_q"])
+    np.testing.assert_allclose(per_state, ref["per_state_true"])
+    assert rule_true == pytest.approx(ref["rule_true"])
+    assert_one_leash_is_crude(per_state, rule_true, ref["mixed"]["broad"], ref["EPSILONS"], ref["mixed_imitation"])
+    counts = ref["mixed_counts"]
+    assert np.all(counts.sum(axis=1) == ref["mixed"]["n"])
+    print(f"\nbest global epsilon {ref['EPSILONS'][ref['best_global']]:g}: {ref['global_true'].max():.3f}; "
+          f"rule {ref['rule_true']:.3f}; oracle {per_state.max(axis=0).mean():.3f}; best per state "
+          f"{ref['best_eps_per_state'].tolist()}")
+
+
+@pytest.mark.parametrize("term", OTHER_TERMS[:3])
+def test_one_global_epsilon_is_crude_in_other_terms(ref, term):
+    from autograder.claims import choose_redraws, CLAIMS
+    t, _ = choose_redraws(parse_term(term), [c for c in CLAIMS if "ch04-mixed" in c.salts])
+    problem = constraints.make_mixed_problem(t)
+    q_hat, _ = constraints.fit_q(problem, constraints.sample_mixed_log(problem, term=t))
+    per_state, rule_true = _mixed(ref, problem, q_hat)
+    assert_one_leash_is_crude(per_state, rule_true, problem["broad"], ref["EPSILONS"],
+                              constraints.policy_return(problem["pi_beta"], problem["q_true"]))
+
+
 @pytest.fixture(scope="module")
 def demo(ref):
     return constraints.leash_demo(ref["problem"], ref["q_hat"], ref["leash_policy"], ref["kl_divergence"])

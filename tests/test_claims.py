@@ -48,6 +48,18 @@ def test_the_chapter2_4_6_claims_see_the_worlds_the_labs_draw():
     np.testing.assert_allclose(world["ood"], ref["leash_ood"], rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(world["bcq_true"], ref["bcq_true"], rtol=1e-12)
     assert list(claims.CH04_BCQ) == list(ref["BCQ_THRESHOLDS"]) and np.array_equal(claims.CH04_EPSILONS, ref["EPSILONS"])
+    mdp = claims.ch04_mdp_world(term)                   # section 8: the corridor's two backups
+    np.testing.assert_array_equal(mdp["in_data"], ref["in_data"])
+    np.testing.assert_allclose(mdp["naive"]["curve"], ref["naive_curve"], rtol=1e-12)
+    np.testing.assert_allclose(mdp["constrained"]["curve"], ref["constrained_curve"], rtol=1e-12)
+    np.testing.assert_array_equal(mdp["naive"]["policy"], ref["naive_policy"])
+    np.testing.assert_array_equal(mdp["constrained"]["policy"], ref["constrained_policy"])
+    assert (mdp["naive"]["true"], mdp["constrained"]["true"]) == pytest.approx((ref["naive_true"], ref["constrained_true"]))
+    mixed = claims.ch04_mixed_world(term)               # section 9: one leash for every state
+    assert claims.CH04_M_COUNT == ref["M_COUNT"]
+    np.testing.assert_allclose(mixed["per_state"], ref["per_state_true"], rtol=1e-6, atol=1e-9)
+    assert mixed["best_global"] == ref["best_global"] and mixed["rule"] == pytest.approx(ref["rule_true"], rel=1e-6)
+    np.testing.assert_array_equal(mixed["best_eps"], ref["best_eps_per_state"])
     ref = load_reference("ch06_iql")
     for mine, theirs in zip(claims.ch06_property_samples(term), ref["property_samples"].values()):
         np.testing.assert_array_equal(mine, theirs)
@@ -245,6 +257,20 @@ def test_the_showcase_claim_fails_where_the_text_would_be_false():
     honest_greedy = results.copy()
     honest_greedy[:, 0, 0] = honest_greedy[:, 0, 1] + 0.01                      # greedy's promise barely off
     assert not claims.ch07_promises_and_doctors(honest_greedy, doctors)
+
+
+def test_the_chapter4_backup_and_leash_claims_fail_where_their_text_would_be_false(monkeypatch):
+    """A corridor whose approximator guesses no higher than the data does not spiral, and a
+    bandit whose narrow states are logged as richly as the broad ones needs no per-state leash."""
+    from labkit import constraints
+    assert claims.ch04_backup_spirals(LECTURE) and claims.ch04_global_eps_crude(LECTURE)
+    monkeypatch.setattr(constraints, "EXTRA_OPTIMISM", 0.0)
+    monkeypatch.setattr(constraints, "EXTRA_BONUS", 0.0)
+    monkeypatch.setattr(claims, "_CH04_MDPS", {})
+    assert not claims.ch04_backup_spirals(LECTURE)
+    monkeypatch.setattr(constraints, "MIXED_N_NARROW", constraints.MIXED_N_BROAD)
+    monkeypatch.setattr(claims, "_CH04_MIXED", {})
+    assert not claims.ch04_global_eps_crude(LECTURE)
 
 
 def test_a_claim_that_no_redraw_can_satisfy_is_named():

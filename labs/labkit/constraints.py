@@ -66,7 +66,8 @@ def make_problem(term=None) -> dict:
 
 
 def sample_log(problem: dict, n_per_state: int = LOG_PER_STATE, seed: int | None = None, term=None) -> dict:
-    """``n_per_state`` logged interactions in every state, actions drawn from pi_beta.
+    """``n_per_state`` logged interactions in every state (an int, or one per state), actions
+    drawn from pi_beta.
 
     Returns D4RL-style arrays: observations (N,) int states, actions (N,) int, rewards
     (N,) float = q_true + N(0, NOISE_STD^2) noise; N = S * n_per_state. ``seed=None``
@@ -75,8 +76,9 @@ def sample_log(problem: dict, n_per_state: int = LOG_PER_STATE, seed: int | None
     seed = int(term_rng("ch04-log", term).integers(2**31)) if seed is None else seed
     rng = np.random.default_rng(seed)
     pi_beta, q_true = problem["pi_beta"], problem["q_true"]
-    states = np.repeat(np.arange(len(pi_beta)), n_per_state)
-    actions = np.concatenate([rng.choice(pi_beta.shape[1], n_per_state, p=row) for row in pi_beta])
+    ns = np.broadcast_to(np.asarray(n_per_state, dtype=int), (len(pi_beta),))   # one count per state
+    states = np.repeat(np.arange(len(pi_beta)), ns)
+    actions = np.concatenate([rng.choice(pi_beta.shape[1], n, p=row) for n, row in zip(ns, pi_beta)])
     rewards = q_true[states, actions] + NOISE_STD * rng.standard_normal(states.size)
     return {"observations": states, "actions": actions, "rewards": rewards}
 
@@ -107,6 +109,146 @@ def fit_q(problem: dict, log: dict, prior_weight: float = PRIOR_WEIGHT) -> tuple
     np.add.at(counts, (log["observations"], log["actions"]), 1.0)
     np.add.at(sums, (log["observations"], log["actions"]), log["rewards"])
     return (sums + prior_weight * extrapolation(problem, log)) / (counts + prior_weight), counts
+
+
+# --- Rich and thin states: one leash for all? ------------------------------------------
+
+MIXED_N_BROAD, MIXED_N_NARROW = 3000, 40   # logged interactions in a broad and in a narrow state
+MIXED_KINDS = np.array([True, False, True, False, True, False])   # True: a broad state
+
+
+def make_mixed_problem(term=None) -> dict:
+    """A contextual bandit whose states are logged differently (numbers follow the term).
+
+    Broad states (``MIXED_KINDS``): the logger spread its actions over the whole axis and
+    acted MIXED_N_BROAD times; the best action is far from its favourite, rarely taken but
+    logged dozens of times. Narrow states: the logger kept to a tight hump, acted only
+    MIXED_N_NARROW times, and the value collapses beyond the hump. Returns the keys of
+    ``make_problem`` plus "n" (S,) the logged interactions per state and "broad" (S,) bool.
+    """
+    rng = term_rng("ch04-mixed", term)
+    S, A = MIXED_KINDS.size, N_ACTIONS
+    pi_beta, q_true = np.zeros((S, A)), np.zeros((S, A))
+    centres = rng.uniform(-0.3, 0.3, S)
+    for s, (c, broad) in enumerate(zip(centres, MIXED_KINDS)):
+        if broad:
+            hump = np.exp(-0.5 * ((ACTIONS - c) / rng.uniform(0.5, 0.6)) ** 2)
+            best = c + rng.choice([-1.0, 1.0]) * rng.uniform(0.8, 1.0)
+            q_true[s] = rng.uniform(-0.2, 0.2) + rng.uniform(1.5, 2.0) * np.exp(-((ACTIONS - best) / 0.35) ** 2)
+        else:
+            hump = np.exp(-0.5 * ((ACTIONS - c) / rng.uniform(0.12, 0.16)) ** 2) + 1e-4
+            best = c + rng.choice([-1.0, 1.0]) * rng.uniform(0.2, 0.3)
+            q_true[s] = (rng.uniform(-0.2, 0.2) + rng.uniform(1.0, 1.5) * np.exp(-((ACTIONS - best) / 0.3) ** 2)
+                         - CLIFF * np.maximum(0.0, np.abs(ACTIONS - c) - 0.3))
+        pi_beta[s] = hump / hump.sum()
+    n = np.where(MIXED_KINDS, MIXED_N_BROAD, MIXED_N_NARROW)
+    return {"pi_beta": pi_beta, "q_true": q_true, "centres": centres, "actions": ACTIONS.copy(),
+            "n": n, "broad": MIXED_KINDS.copy()}
+
+
+def sample_mixed_log(problem: dict, term=None) -> dict:
+    """The mixed problem's log: problem["n"][s] interactions in state s (``sample_log``)."""
+    seed = int(term_rng("ch04-mixed-log", term).integers(2**31))
+    return sample_log(problem, problem["n"], seed=seed)
+
+
+# --- A multi-step problem: the leash in the value target -----------------------------------
+
+MDP_STATES = 8
+MOVES = np.array([-2, -1, 0, 1, 2])   # action a moves the robot MOVES[a] cells along the corridor
+GOAL = MDP_STATES - 1                 # the dock: entering it ends the episode with reward 1
+MDP_GAMMA = 0.9
+N_NARROW = 3                          # corridor cells where the logger only waited or stepped on
+HAZARD = -1.0                         # the true reward of what the logger never did in those cells
+MDP_LOG_SIZE = 400
+EXTRA_OPTIMISM, EXTRA_BONUS = 0.3, 0.5   # the approximator's guess for an unlogged pair
+FQI_ITERS = 40
+
+
+def make_mdp(term=None) -> dict:
+    """A corridor of MDP_STATES cells; action a moves MOVES[a] cells (clipped at the ends).
+
+    Returns {"next_state": (S, A) int, "reward": (S, A) float, "narrow": (S,) bool,
+    "logged": (S, A) bool}: rewards in [0, 0.3], 1 for entering GOAL (terminal). In the
+    N_NARROW narrow cells (drawn from the term) the logger only waited (move 0) or stepped
+    on (+1), and everything else it could have done there is a hazard (reward HAZARD); in
+    the broad cells it tried every action. "logged" marks the pairs the log holds.
+    """
+    rng = term_rng("ch04-mdp", term)
+    S, A = MDP_STATES, MOVES.size
+    next_state = np.clip(np.arange(S)[:, None] + MOVES[None, :], 0, GOAL)
+    reward = rng.uniform(0.0, 0.3, (S, A))
+    reward[next_state == GOAL] = 1.0
+    narrow = np.zeros(S, bool)
+    narrow[rng.choice(np.arange(1, GOAL), N_NARROW, replace=False)] = True
+    logged = np.ones((S, A), bool)
+    logged[narrow] = np.isin(MOVES, (0, 1))
+    reward[narrow[:, None] & ~logged] = HAZARD
+    logged[GOAL] = False                                   # no transition starts at the dock
+    return {"next_state": next_state, "reward": reward, "narrow": narrow, "logged": logged}
+
+
+def sample_mdp_log(mdp: dict, n: int = MDP_LOG_SIZE, term=None) -> dict:
+    """``n`` logged transitions, D4RL-style: every logged pair at least once, the rest drawn
+    uniformly among them. observations, actions, next_observations (N,) int; rewards (N,)
+    float; terminals (N,) bool (True where the transition enters GOAL)."""
+    rng = np.random.default_rng(int(term_rng("ch04-mdp-log", term).integers(2**31)))
+    pairs = np.argwhere(mdp["logged"])
+    k = np.concatenate([np.arange(len(pairs)), rng.integers(len(pairs), size=n - len(pairs))])
+    s, a = pairs[k, 0], pairs[k, 1]
+    s2 = mdp["next_state"][s, a]
+    return {"observations": s, "actions": a, "rewards": mdp["reward"][s, a], "next_observations": s2,
+            "terminals": s2 == GOAL}
+
+
+def extrapolate(q_logged, logged) -> np.ndarray:
+    """The approximator's Q table (S, A): the fitted values on logged pairs, and on the others
+    its guess from the state's own logged values, optimistic: the best of them plus
+    EXTRA_OPTIMISM of its size plus EXTRA_BONUS. GOAL (terminal, never bootstrapped) is 0."""
+    q_logged, logged = np.asarray(q_logged, float), np.asarray(logged, bool)
+    best = np.where(logged, q_logged, -np.inf).max(axis=1, keepdims=True)      # (S, 1)
+    best[~logged.any(axis=1)] = 0.0
+    q = np.where(logged, q_logged, best + EXTRA_OPTIMISM * np.abs(best) + EXTRA_BONUS)
+    q[GOAL] = 0.0
+    return q
+
+
+def run_fqi(data: dict, target, allowed, gamma: float = MDP_GAMMA, n_iters: int = FQI_ITERS) -> np.ndarray:
+    """Fitted Q-iteration on the log with the notebook's ``target(batch, q, allowed, gamma)``.
+
+    Each iteration regresses every logged pair on its transitions' targets (their mean, the
+    tabular least-squares fit) and lets the approximator fill in the rest (``extrapolate``).
+    Returns the Q tables (n_iters + 1, S, A), the initial one first.
+    """
+    S, A = MDP_STATES, MOVES.size
+    counts = np.zeros((S, A))
+    np.add.at(counts, (data["observations"], data["actions"]), 1.0)
+    logged = counts > 0
+    q = extrapolate(np.zeros((S, A)), logged)
+    history = [q]
+    for _ in range(n_iters):
+        y = np.asarray(target(data, q, allowed, gamma), dtype=float)
+        sums = np.zeros((S, A))
+        np.add.at(sums, (data["observations"], data["actions"]), y)
+        q = extrapolate(np.where(logged, sums / np.maximum(counts, 1.0), 0.0), logged)
+        history.append(q)
+    return np.array(history)
+
+
+def mdp_true_values(mdp: dict, policy, gamma: float = MDP_GAMMA) -> np.ndarray:
+    """The true discounted return of the deterministic ``policy`` (S,) int from every cell
+    (S,), solved exactly on the true corridor (GOAL is worth 0: the episode has ended)."""
+    S = MDP_STATES
+    policy = np.asarray(policy, int)
+    P, r = np.zeros((S, S)), np.zeros(S)
+    for s in range(S):
+        if s == GOAL:
+            continue
+        s2 = mdp["next_state"][s, policy[s]]
+        r[s] = mdp["reward"][s, policy[s]]
+        if s2 != GOAL:
+            P[s, s2] = 1.0
+    return np.linalg.solve(np.eye(S) - gamma * P, r)
 
 
 # --- Measuring a policy ---------------------------------------------------------------

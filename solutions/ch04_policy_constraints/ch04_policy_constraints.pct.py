@@ -31,6 +31,9 @@
 # 4. write BCQ's filtered greedy policy: greedy only among actions $\pi_\beta$ often takes;
 # 5. sweep $\epsilon$ and measure the leash table: too tight is imitation, too loose lets
 #    the out-of-distribution actions back in, and the sweet spot sits in between.
+# 6. put the leash in the value target of a multi-step problem: write the constrained
+#    backup, and watch the naive one spiral while the constrained one stays bounded;
+# 7. measure why one $\epsilon$ for every state is crude, against a per-state leash.
 #
 # **How this lab works.** Cells marked *TODO* are yours: replace
 # `raise NotImplementedError()` with your code. The cell after each TODO runs
@@ -721,7 +724,7 @@ expect_close(leash_true, _ref_true, "the epsilon sweep's true returns differ fro
 # all the way down to the greedy policy's collapse. The Q estimate's promise, meanwhile,
 # rises **monotonically**: the model cannot tell you where to stop, which is why the leash
 # is hard to set. And one $\epsilon$ for every state is crude: each state ends up with its
-# own $\lambda$, but not with its own leash.
+# own $\lambda$, but not with its own leash (section 9 measures what that costs).
 #
 # ## 7. The demo: an epsilon slider
 #
@@ -736,7 +739,271 @@ expect_close(leash_true, _ref_true, "the epsilon sweep's true returns differ fro
 constraints.leash_demo(problem, q_hat, leash_policy, kl_divergence)
 
 # %% [markdown]
-# ## 8. Check your understanding
+# ## 8. The leash in the value target: a multi-step problem
+#
+# Everything so far was one step: the policy picks an action and the episode ends, so the
+# leash only decides what the policy **does**. With more steps it also decides what the value
+# model **learns**. Recall the offline TD target of chapter 2, for a logged transition
+# $(s, a, r, s', d)$ ($d = 1$ where the episode ends at $s'$):
+#
+# $$y = r + \gamma\,(1 - d)\,\max_{a'} Q(s', a') .$$
+#
+# The max ranges over every action at the **next** state $s'$, including the ones the log never
+# took there: the leak. The lecture's fix is a leash in the target too: the improved policy
+# may only use the actions the data supports, and so may the max that stands for it,
+#
+# $$y = r + \gamma\,(1 - d)\,\max_{a' \in \mathcal A(s')} Q(s', a'), \qquad
+# \mathcal A(s') = \{a' : a' \text{ is inside the leash at } s'\} ,$$
+#
+# which is BCQ's target (its filter of TODO 4, in the backup). No OOD action enters the
+# target, so its over-optimistic value is never bootstrapped in.
+#
+# The problem: a corridor of 8 cells, the robot moves $-2, -1, 0, +1, +2$ cells per step
+# and the dock at the right end (the last cell) pays 1 and ends the episode; every other step
+# pays a little, $\gamma = 0.9$, so no value can exceed $r_{\max}/(1 - \gamma) = 10$. In
+# most cells the logger tried every move (**broad** support); in 3 **narrow** cells it only
+# ever waited or stepped on, and for a reason: every other move there is a hazard. The Q model
+# is fitted Q-iteration on the log, tabular on the logged pairs, and for a pair the log never
+# holds it extrapolates from the state's own logged values, optimistically (30% above the best
+# of them, plus 0.5): the learned-Q picture of sections 1-6, now inside the loop.
+
+# %% nbgrader={"grade": false, "grade_id": "mdp_world", "locked": true, "schema_version": 3, "solution": false, "task": false}
+# Given: the corridor, its log and which (cell, move) pairs it holds (the numbers follow the term).
+mdp = constraints.make_mdp()
+mdp_log = constraints.sample_mdp_log(mdp)
+in_data = np.zeros_like(mdp["logged"])
+in_data[mdp_log["observations"], mdp_log["actions"]] = True      # (S, A) bool: the log holds (s, a)
+print(f"{len(mdp_log['rewards'])} logged transitions; moves {constraints.MOVES.tolist()}; "
+      f"narrow cells {np.flatnonzero(mdp['narrow']).tolist()}; the dock is cell {constraints.GOAL}")
+for s in range(constraints.MDP_STATES - 1):
+    kind = "narrow" if mdp["narrow"][s] else "broad "
+    print(f"  cell {s} ({kind}): logged moves " + " ".join(
+        f"{m:+d}" if in_data[s, a] else "  ." for a, m in enumerate(constraints.MOVES)))
+
+# %% [markdown]
+# ### TODO 5 — `constrained_target`
+# Write `constrained_target(batch, q, allowed, gamma)`: the backup target of every transition
+# of a batch, where only the actions `allowed` may stand for the next step.
+# - Decide whose actions the max may range over: read the equation above, and which state of
+#   the transition it bootstraps from.
+# - A transition that ends the episode bootstraps from nothing.
+# - With every action allowed it must be the naive target of chapter 2 (the cell after the
+#   checks uses it that way).
+
+# %% nbgrader={"grade": false, "grade_id": "q8_constrained_target", "locked": false, "schema_version": 3, "solution": true, "task": false}
+def constrained_target(batch, q, allowed, gamma):
+    """The TD target of every transition of ``batch``, bootstrapping only from allowed actions.
+
+    batch:   dict of D4RL-style arrays, N transitions: "observations" (N,) int states s,
+             "actions" (N,) int, "rewards" (N,) float, "next_observations" (N,) int states s',
+             "terminals" (N,) bool (True where the episode ends on reaching s')
+    q:       (S, A) float, the current Q table
+    allowed: (S, A) bool, allowed[s, a] True iff action a may enter a target as the next
+             step taken from state s (every row holds at least one True)
+    gamma:   float in [0, 1), the discount
+    returns: (N,) float, one target per transition: its reward plus the discounted value of
+             the best allowed continuation, or the reward alone where the episode ends
+    """
+    ### BEGIN SOLUTION
+    q, allowed = np.asarray(q, dtype=float), np.asarray(allowed, dtype=bool)
+    s_next = np.asarray(batch["next_observations"])
+    best_next = np.where(allowed[s_next], q[s_next], -np.inf).max(axis=1)      # (N,) over A(s') only
+    done = np.asarray(batch["terminals"], dtype=bool)
+    return np.asarray(batch["rewards"], dtype=float) + gamma * np.where(done, 0.0, best_next)
+    ### END SOLUTION
+
+
+# %% nbgrader={"grade": true, "grade_id": "q8_visible", "locked": true, "points": 1, "schema_version": 3, "solution": false, "task": false}
+# Visible checks for TODO 5: 3 states, 3 actions. Q(1, .) = (9, 5, 7) is the lecture's example:
+# only action 1 is in the data at state 1.
+_q8 = np.array([[0.0, 1.0, 2.0], [9.0, 5.0, 7.0], [-1.0, -3.0, -2.0]])
+_allowed8 = np.array([[True, True, True], [False, True, False], [True, False, False]])
+_batch8 = {"observations": np.array([0, 2, 1]), "actions": np.array([0, 1, 2]),
+           "rewards": np.array([0.0, 1.0, 0.5]), "next_observations": np.array([1, 1, 2]),
+           "terminals": np.array([False, False, False])}
+y = constrained_target(_batch8, _q8, _allowed8, 0.95)
+record("q8_visible/lecture", expect_array(y, (3,), "constrained_target"))
+expect_close(y[0], 0.95 * 5.0, "transition 0 goes to state 1, where only action 1 (Q = 5) is allowed: "
+             "0 + 0.95 * 5 = 4.75 (the lecture's honest target; 8.55 means the max ranged over every action)")
+expect_close(y[1], 1.0 + 0.95 * 5.0, "transition 1 starts at state 2 but lands in state 1: the allowed actions "
+             "are those of the next state s' (1 + 0.95 * 5 = 5.75)")
+expect_close(y[2], 0.5 + 0.95 * -1.0, "transition 2 lands in state 2, where only action 0 is allowed and its Q is "
+             "-1: 0.5 - 0.95 = -0.45 (a disallowed action must lose the max even when every Q is negative)")
+y = constrained_target(_batch8, _q8, np.ones((3, 3), bool), 0.95)
+record("q8_visible/naive", expect_array(y, (3,), "constrained_target"))
+expect_close(y, [0.95 * 9.0, 1.0 + 0.95 * 9.0, 0.5 + 0.95 * -1.0],
+             "with every action allowed it is the naive target r + gamma max_a' Q(s', a') (8.55 at state 1)")
+_batch8_end = {**_batch8, "terminals": np.array([True, False, False])}
+y = constrained_target(_batch8_end, _q8, _allowed8, 0.95)
+record("q8_visible/terminal", expect_array(y, (3,), "constrained_target"))
+expect_close(y, [0.0, 1.0 + 0.95 * 5.0, 0.5 - 0.95], "an episode that ends at s' bootstraps from nothing: "
+             "its target is its reward alone")
+print("TODO 5: visible checks passed; hidden checks run when your notebook is graded.")
+
+# %% nbgrader={"grade": true, "grade_id": "q8_hidden", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
+# Hidden checks for TODO 5 run here when your notebook is graded.
+### BEGIN HIDDEN TESTS
+_rng, _cases = grading_rng("q8_hidden"), []
+for _S, _A, _N in [(6, 5, 40), (9, 4, 60), (4, 7, 25)]:
+    _q = _rng.normal(0.0, 2.0, (_S, _A))
+    _q[1] = -np.abs(_q[1]) - 0.5                                     # a state where every Q is negative
+    _allowed = _rng.random((_S, _A)) < 0.4
+    _allowed[np.arange(_S), _rng.integers(_A, size=_S)] = True       # at least one allowed per row
+    _allowed[0] = True                                               # a state with every action allowed
+    _allowed[1] = False
+    _allowed[1, int(np.argmin(_q[1]))] = True                        # only its worst action allowed
+    _s = _rng.integers(_S, size=_N)
+    _s2 = _rng.integers(_S, size=_N)
+    _s2[:4] = 1
+    _s[:4] = 0                                                       # leave state 0, land in state 1
+    _batch = {"observations": _s, "actions": _rng.integers(_A, size=_N), "rewards": _rng.normal(0.0, 1.0, _N),
+              "next_observations": _s2, "terminals": _rng.random(_N) < 0.2}
+    _batch["terminals"][4] = True
+    _gamma = float(_rng.uniform(0.5, 0.99))
+    _copy = {k: v.copy() for k, v in _batch.items()}
+    _out = expect_array(constrained_target(_copy, _q.copy(), _allowed.copy(), _gamma), (_N,), "constrained_target")
+    assert all(np.array_equal(_copy[k], _batch[k]) for k in _batch), "constrained_target must not modify the batch"
+    record(f"q8_hidden/case{len(_cases)}", _out, rtol=1e-9, atol=1e-12,
+           hint="constrained_target differs from the reference on a random batch (with negative Q values, "
+                "terminals and states whose allowed actions differ): the max over the actions allowed at each "
+                "transition's next state, discounted, added to its reward, nothing bootstrapped at a terminal")
+    _cases.append((_batch, _q, _allowed, _gamma, _out))
+### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
+for _batch, _q, _allowed, _gamma, _out in _cases:
+    _want = []
+    for _k in range(len(_batch["rewards"])):
+        _row = _batch["next_observations"][_k]
+        _best = max(_q[_row, a] for a in range(_q.shape[1]) if _allowed[_row, a])
+        _want.append(_batch["rewards"][_k] + (0.0 if _batch["terminals"][_k] else _gamma * _best))
+    expect_close(_out, _want, "constrained_target differs from the reference", rtol=1e-9, atol=1e-12)
+### END HIDDEN TESTS
+
+# %% [markdown]
+# Now run fitted Q-iteration twice on the same log with your target (given): **naive**, with
+# every action allowed, and **constrained**, with only the logged pairs allowed ($\mathcal A(s)$
+# = the actions the log took at $s$; at the dock the target never looks, so anything goes
+# there). Each printed row is one iteration: the largest Q value on a logged pair, and the
+# value the model promises from cell 0.
+
+# %% nbgrader={"grade": true, "grade_id": "q9_spiral", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
+# Given and checked: the two backups, iteration by iteration, with your constrained_target.
+everything = np.ones_like(in_data)
+in_support = in_data.copy()
+in_support[constraints.GOAL] = True                              # the dock's row is never bootstrapped
+naive_q = constraints.run_fqi(mdp_log, constrained_target, everything)      # (iterations + 1, S, A)
+constrained_q = constraints.run_fqi(mdp_log, constrained_target, in_support)
+naive_curve = np.where(in_data, naive_q, -np.inf).max(axis=(1, 2))           # largest logged-pair value
+constrained_curve = np.where(in_data, constrained_q, -np.inf).max(axis=(1, 2))
+v_bound = 1.0 / (1.0 - constraints.MDP_GAMMA)                    # r_max / (1 - gamma), r_max = 1
+print(f"iteration   naive max Q   constrained max Q     (no true value exceeds {v_bound:g})")
+for k in [1, 2, 3, 5, 10, 15, 20, 25, 30, 35, 40]:
+    print(f"{k:9d}  {naive_curve[k]:12.2f}  {constrained_curve[k]:12.2f}")
+naive_policy = np.argmax(naive_q[-1], axis=1)                    # greedy on every action
+constrained_policy = np.argmax(np.where(in_support, constrained_q[-1], -np.inf), axis=1)
+naive_true = constraints.mdp_true_values(mdp, naive_policy)[0]
+constrained_true = constraints.mdp_true_values(mdp, constrained_policy)[0]
+print(f"from cell 0: naive promises {naive_q[-1][0].max():.2f}, its greedy policy earns {naive_true:.2f}; "
+      f"constrained promises {constrained_q[-1][0, constrained_policy[0]]:.2f} and earns {constrained_true:.2f}")
+record("q9_spiral/curves", [naive_curve, constrained_curve], rtol=1e-6, atol=1e-9,
+       hint="the naive or the constrained backup's values differ from the reference: check constrained_target")
+assert naive_curve[-1] > v_bound and np.all(np.diff(naive_curve[2:]) > 0), (
+    "the naive backup should spiral: above r_max / (1 - gamma) at the end and growing at every iteration")
+assert np.all(constrained_curve <= v_bound), (
+    "the constrained backup should stay under r_max / (1 - gamma): does your target use only allowed actions?")
+print("The two backups: visible checks passed; hidden checks run when your notebook is graded.")
+### BEGIN HIDDEN TESTS
+### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
+def _ref_fqi(allowed):
+    _S, _A = mdp["logged"].shape
+    _cnt = np.zeros((_S, _A))
+    np.add.at(_cnt, (mdp_log["observations"], mdp_log["actions"]), 1.0)
+    _q = constraints.extrapolate(np.zeros((_S, _A)), _cnt > 0)
+    _curve = [np.max(_q[_cnt > 0])]
+    for _ in range(constraints.FQI_ITERS):
+        _v = np.array([max(_q[s, a] for a in range(_A) if allowed[s, a]) for s in range(_S)])
+        _y = mdp_log["rewards"] + constraints.MDP_GAMMA * np.where(mdp_log["terminals"], 0.0,
+                                                                   _v[mdp_log["next_observations"]])
+        _sum = np.zeros((_S, _A))
+        np.add.at(_sum, (mdp_log["observations"], mdp_log["actions"]), _y)
+        _q = constraints.extrapolate(np.where(_cnt > 0, _sum / np.maximum(_cnt, 1.0), 0.0), _cnt > 0)
+        _curve.append(np.max(_q[_cnt > 0]))
+    return np.array(_curve)
+
+expect_close(naive_curve, _ref_fqi(everything), "the naive backup's values differ from the reference", rtol=1e-6)
+expect_close(constrained_curve, _ref_fqi(in_support), "the constrained backup's values differ from the reference",
+             rtol=1e-6)
+### END HIDDEN TESTS
+
+# %% [markdown]
+# The naive backup is the death spiral of chapter 2, in a table this time: in a narrow cell the
+# max picks a move the log never made, whose guessed value is 30% above the best logged one; that
+# guess is bootstrapped into the cell's own waiting move and the move into it, the next guess is
+# 30% above **that**, and with $\gamma \cdot 1.3 > 1$ each iteration multiplies the error: the
+# values pass the bound $r_{\max}/(1-\gamma)$ within ten iterations and never stop growing
+# (read the column). Its greedy policy takes a hazard and earns less than nothing. The
+# constrained backup is the same loop with one decision changed, which actions may stand for the
+# next step, and it converges under the bound, to a promise its policy keeps (compare the last
+# line's two numbers). The leak is sealed at the source: the target never reads a value the data
+# could not correct.
+#
+# ## 9. One leash for every state is crude
+#
+# The lecture's warning: "in well-covered states you could safely roam, while in thinly-covered
+# states even a small step is OOD". Measure it on a second bandit with two kinds of state.
+# In the **broad** states (0, 2, 4) the logger spread its actions over the whole axis and acted
+# 3000 times; the best action is far from its favourite, rarely taken, but logged often enough
+# that $\hat Q$ is right there. In the **narrow** states (1, 3, 5) it kept to a tight hump
+# and acted only 40 times: a step off the hump is an action logged a handful of times or never, where $\hat Q$
+# is mostly the approximator's optimism, and the true value collapses.
+#
+# A rule stated before any result: let the leash follow the data. A deterministic choice of $a$
+# costs $\mathrm{KL} = -\log\pi_\beta(a|s)$ (Question 2's fact), and the log holds about
+# $n(s)\,\pi_\beta(a|s)$ examples of it. So the leash $\epsilon(s) = \log\big(n(s)/m\big)$ (0 if
+# negative) lets the policy commit to exactly the actions logged about $m$ times or more; we take
+# $m = 20$. It needs only the counts, not the true values. The given cell compares it with every
+# global $\epsilon$ of the sweep, each state's own best $\epsilon$ (which only a toy can know),
+# and imitation, all with your `leash_policy`.
+
+# %% nbgrader={"grade": false, "grade_id": "mixed_sweep", "locked": true, "schema_version": 3, "solution": false, "task": false}
+# Given: one epsilon for every state, or one per state, with your leash_policy.
+mixed = constraints.make_mixed_problem()
+mixed_log = constraints.sample_mixed_log(mixed)
+mixed_q, mixed_counts = constraints.fit_q(mixed, mixed_log)
+mixed_pb, mixed_true_q = mixed["pi_beta"], mixed["q_true"]
+M_COUNT = 20
+per_state_true = np.array([np.sum(leash_policy(mixed_pb, mixed_q, e) * mixed_true_q, axis=1)
+                           for e in EPSILONS])                                 # (E, S) true value per state
+global_true = per_state_true.mean(axis=1)                                       # (E,) mean over states
+best_global = int(np.argmax(global_true))
+best_eps_per_state = EPSILONS[np.argmax(per_state_true, axis=0)]                # (S,)
+rule_eps = np.maximum(0.0, np.log(mixed["n"] / M_COUNT))                        # (S,) stated before the results
+rule_policy = np.concatenate([leash_policy(mixed_pb[s:s + 1], mixed_q[s:s + 1], rule_eps[s])
+                              for s in range(len(mixed_pb))])
+rule_true = constraints.policy_return(rule_policy, mixed_true_q)
+mixed_imitation = constraints.policy_return(mixed_pb, mixed_true_q)
+print("state  kind    logged  best epsilon  rule epsilon")
+for s in range(len(mixed_pb)):
+    print(f"{s:5d}  {'broad ' if mixed['broad'][s] else 'narrow'}  {mixed['n'][s]:6d}  "
+          f"{best_eps_per_state[s]:12g}  {rule_eps[s]:12.2f}")
+print(f"imitation:                                  true return {mixed_imitation:.3f}")
+print(f"the best global epsilon ({EPSILONS[best_global]:g}, chosen on the true values): true return "
+      f"{global_true[best_global]:.3f}")
+print(f"the per-state rule epsilon(s) = log(n(s) / {M_COUNT}):      true return {rule_true:.3f}")
+print(f"each state's own best epsilon (an oracle):  true return {per_state_true.max(axis=0).mean():.3f}")
+
+# %% [markdown]
+# Read the table. The broad states' best leash is long, the narrow states' short (compare the two
+# kinds in the "best epsilon" column): no single $\epsilon$ is right for both. The best global
+# $\epsilon$ is a compromise, too short to reach the good rare actions of the broad states and,
+# in most narrow states, already long enough to leak into the thin actions, and that is with the
+# compromise chosen on the true values, which no offline method has. The rule that matches the
+# leash to the local data, computed from the counts alone, earns more than the best global
+# $\epsilon$ (the last lines), close to the per-state oracle. Matching the leash to the data
+# density is what the next two families do more gracefully: CQL pushes down exactly where the
+# data is thin, IQL never leaves the logged actions.
+
+# %% [markdown]
+# ## 10. Check your understanding
 #
 # **Question 1.** How does a policy-constraint method (BCQ, BRAC) prevent the OOD
 # overestimation death spiral? Set `answer_constraint` to the letter of your answer.
@@ -808,6 +1075,12 @@ expect_close(answer_greedy_kl, -np.log(pi_beta[0, np.argmax(q_hat[0])]),
 #   one lets them back in.
 # - BCQ filters instead: greedy among the actions with
 #   $\pi_\beta(a|s) / \max_{a'}\pi_\beta(a'|s) \ge \tau$.
+# - With more than one step the leash belongs in the value target too:
+#   $y = r + \gamma (1 - d) \max_{a' \in \mathcal A(s')} Q(s', a')$, the max over the actions
+#   allowed at the **next** state. The naive max bootstraps the approximator's guesses and
+#   spirals past $r_{\max}/(1-\gamma)$; the constrained one stays under it.
+# - One global $\epsilon$ is crude: broad, well-logged states want a long leash, thin ones a
+#   short one, and a leash set from the local counts beats the best single $\epsilon$.
 # - Too tight is imitation; too loose lets the OOD actions, and their overestimated values,
 #   back in; the sweet spot is in between, and the Q estimate cannot find it for you. The
 #   value model itself stays as over-optimistic off-support as ever: the next chapter
