@@ -224,8 +224,16 @@ def test_one_global_epsilon_is_crude(ref):
     np.testing.assert_allclose(per_state, ref["per_state_true"])
     assert rule_true == pytest.approx(ref["rule_true"])
     assert_one_leash_is_crude(per_state, rule_true, ref["mixed"]["broad"], ref["EPSILONS"], ref["mixed_imitation"])
-    counts = ref["mixed_counts"]
-    assert np.all(counts.sum(axis=1) == ref["mixed"]["n"])
+    counts, problem, q_hat = ref["mixed_counts"], ref["mixed"], ref["mixed_q"]
+    assert np.all(counts.sum(axis=1) == problem["n"])
+    # the text's two kinds of state: a broad state's best action is rare but well logged, so Q
+    # is right there; a step off a narrow state's hump is logged a handful of times or never
+    broad, best = problem["broad"], np.argmax(problem["q_true"], axis=1)
+    rows = np.arange(len(best))
+    assert counts[rows, best][broad].min() >= 20 and problem["pi_beta"][rows, best][broad].max() < 0.1
+    assert np.abs(q_hat - problem["q_true"])[rows, best][broad].max() < 0.2
+    off = np.abs(problem["actions"][None, :] - problem["centres"][:, None]) > 0.3
+    assert counts[~broad][off[~broad]].max() <= 10
     print(f"\nbest global epsilon {ref['EPSILONS'][ref['best_global']]:g}: {ref['global_true'].max():.3f}; "
           f"rule {ref['rule_true']:.3f}; oracle {per_state.max(axis=0).mean():.3f}; best per state "
           f"{ref['best_eps_per_state'].tolist()}")

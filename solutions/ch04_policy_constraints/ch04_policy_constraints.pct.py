@@ -954,7 +954,7 @@ expect_close(constrained_curve, _ref_fqi(in_support), "the constrained backup's 
 # 3000 times; the best action is far from its favourite, rarely taken, but logged often enough
 # that $\hat Q$ is right there. In the **narrow** states (1, 3, 5) it kept to a tight hump
 # and acted only 40 times: a step off the hump is an action logged a handful of times or never, where $\hat Q$
-# is mostly the approximator's optimism, and the true value collapses.
+# leans on the approximator's optimism, and past the hump the true value falls off a cliff.
 #
 # A rule stated before any result: let the leash follow the data. A deterministic choice of $a$
 # costs $\mathrm{KL} = -\log\pi_\beta(a|s)$ (Question 2's fact), and the log holds about
