@@ -1187,19 +1187,45 @@ def ch08_guides(term) -> bool:
 # The world exactly as the lab's given cells draw it: the term's maze log (data/ch09_maze.npz,
 # built by labkit.datasets from the seed of "data:ch09_maze"; the lecture term keeps
 # GENERATORS' own seed), SEED = term_int("ch09-seed", 0, 0, 10**6) (cell "references"), the
-# five given methods of labkit.capstone, and the cells "references", "benchmark_run", "beliefs"
-# and "demo". The lab's TODOs (normalised_score, evaluate, results_table) are written here
-# again; evaluate replays the same two random streams as MazeEnv + TablePolicy (the env's
+# five given methods' loops of labkit.capstone, and the cells "references", "benchmark_run",
+# "beliefs", "leash_sweep" and "demo". The lab's TODOs (normalised_score, evaluate,
+# results_table, and the re-entered cql_penalty, awr_weights and awr_policy that capstone.cql_q
+# and capstone.iql_awr call) are written here again; evaluate replays the same two random streams as MazeEnv + TablePolicy (the env's
 # reset(seed) is default_rng(seed), one draw per step; the actor's own generator, one draw
 # per step in a stochastic row) without the Gymnasium overhead, so a term costs ~0.2 s.
-# Left out: the leash sweep (cell "leash_sweep": 12 more leashed-policy fixed points per
-# term, about as much again as the whole benchmark) -- its eps = 0.5 column is the
-# benchmark's policy constraint on seeds 0-2, which the ranking claim covers.
+# The sweeps of cell "leash_sweep" (the leash over 5 settings, CQL's alpha over 4, 3 seeds each)
+# cost about as much again as the benchmark (~2 s a term, most of it CQL's gradient steps).
 CH09_SEEDS, CH09_EPISODES, CH09_REFERENCE_EPISODES = 5, 40, 200     # cells "benchmark_run", "references"
-CH09_FAR_BELOW = 30.0         # q4_benchmark: "BC should score far below CQL and IQL" (by 30 points)
+CH09_FAR_BELOW = 30.0         # q6_benchmark: "BC should score far below CQL and IQL" (by 30 points)
 CH09_DEMO_EPISODES, CH09_DEMO_SEED = 6, 10_000                     # capstone.drive_demo's defaults
 CH09_BC, CH09_NAIVE, CH09_PC = "BC", "naive FQI", "policy constraint"
-CH09_CQL, CH09_IQL = "CQL (count pessimism)", "IQL (tabular)"
+CH09_CQL, CH09_IQL = "CQL", "IQL"
+CH09_LEASHES, CH09_ALPHAS, CH09_SWEEP_SEEDS = (0.0, 0.25, 0.5, 0.75, 1.0), (0.0, 0.1, 1.0, 10.0), 3
+CH09_TIE = 5.0                # section 8: CQL and IQL "within a few points of each other" (5)
+
+
+def ch09_cql_penalty(q_values, actions, alpha):
+    """TODO 4 (cql_penalty, chapter 5's CQL(H) regulariser): alpha * mean(logsumexp - Q(s, a_data))."""
+    import torch
+    return alpha * (torch.logsumexp(q_values, dim=1) - q_values.gather(1, actions.view(-1, 1)).squeeze(1)).mean()
+
+
+def ch09_awr_weights(q, v, observations, actions, beta, w_max=100.0):
+    """TODO 5 (awr_weights): min(exp(beta * (Q - V)), w_max) at the logged pairs."""
+    return np.minimum(np.exp(beta * (q[observations, actions] - np.asarray(v)[observations])), w_max)
+
+
+def ch09_awr_policy(weights, observations, actions, n_states, n_actions):
+    """TODO 5 (awr_policy): weighted counts per state, uniform where the log never acts."""
+    mass = np.zeros((n_states, n_actions))
+    np.add.at(mass, (observations, actions), weights)
+    total = mass.sum(axis=1, keepdims=True)
+    return np.where(total > 0, mass / np.where(total > 0, total, 1.0), 1.0 / n_actions)
+
+
+def _ch09_train(data: dict) -> dict:
+    from labkit import capstone as C
+    return C.train_all(data, ch09_cql_penalty, ch09_awr_weights, ch09_awr_policy)
 
 
 def _ch09_seeds(term) -> tuple[int, int]:
@@ -1276,7 +1302,7 @@ def _ch09_benchmark(data_seed: int, first: int) -> dict:
     r_random, r_expert = _ch09_references(first)
     returns = np.zeros((len(names), CH09_SEEDS, CH09_EPISODES))
     for j, seed in enumerate(first + np.arange(CH09_SEEDS)):
-        trained = C.train_all(C.bootstrap(data, int(seed)))
+        trained = _ch09_train(C.bootstrap(data, int(seed)))
         for i, name in enumerate(names):
             returns[i, j] = ch09_evaluate(trained[name][0], int(seed), CH09_EPISODES, int(seed) + 1000)
     scores = ch09_score(returns, r_random, r_expert)
@@ -1288,8 +1314,27 @@ def _ch09_benchmark(data_seed: int, first: int) -> dict:
 @lru_cache(maxsize=256)
 def _ch09_full(data_seed: int) -> dict:
     """Cell "beliefs" and the demo: every method trained on the whole log."""
+    return _ch09_train(_ch09_data(data_seed))
+
+
+@lru_cache(maxsize=256)
+def _ch09_sweeps(data_seed: int, first: int) -> dict:
+    """Cell "leash_sweep": {"leash": [(mean, std)] per CH09_LEASHES, "alpha": [...] per CH09_ALPHAS},
+    each over the bootstrap resamples of the first 3 seeds."""
     from labkit import capstone as C
-    return C.train_all(_ch09_data(data_seed))
+    data = _ch09_data(data_seed)
+    r_random, r_expert = _ch09_references(first)
+
+    def score(train):
+        per_episode = np.zeros((1, CH09_SWEEP_SEEDS, CH09_EPISODES))
+        for j, seed in enumerate(first + np.arange(CH09_SWEEP_SEEDS)):
+            policy = train(C.bootstrap(data, int(seed)))
+            per_episode[0, j] = ch09_score(ch09_evaluate(policy, int(seed), CH09_EPISODES, int(seed) + 1000),
+                                           r_random, r_expert)
+        m, s = ch09_table(per_episode)
+        return float(m[0]), float(s[0])
+    return {"leash": [score(lambda d: C.leashed_policy(C.LogTables.from_log(d), eps)[0]) for eps in CH09_LEASHES],
+            "alpha": [score(lambda d: C.cql_q(d, ch09_cql_penalty, alpha)[0]) for alpha in CH09_ALPHAS]}
 
 
 @lru_cache(maxsize=256)
@@ -1324,7 +1369,7 @@ def ch09_log_stitches(term) -> bool:
 
 
 def ch09_ranking(term) -> bool:
-    """Cell "q4_benchmark" (visible checks), the text after cell "references" and section 8:
+    """Cell "q6_benchmark" (visible checks), the text after cell "references" and section 8:
     the references are sane (-100 <= random < expert < -24) and the random policy never finds G
     (its return is the time limit, -100); on the mean over 5 seeds BC < policy constraint < CQL
     and IQL, BC by more than 30 points below both; CQL and IQL come close to the expert (over 90)."""
@@ -1334,6 +1379,39 @@ def ch09_ranking(term) -> bool:
     bc, pc, top = score[CH09_BC], score[CH09_PC], min(score[CH09_CQL], score[CH09_IQL])
     return bool(-100.0 <= b["r_random"] < b["r_expert"] < -24.0 and b["r_random"] == -C.MAX_STEPS
                 and bc < pc < top and bc + CH09_FAR_BELOW < top and top > 90.0)
+
+
+def ch09_tie(term) -> bool:
+    """Section 8: "CQL versus IQL: a tie. Both reach the expert's level, within a few points of
+    each other": on the mean over 5 seeds both over 90 and less than 5 points apart."""
+    b = _ch09_benchmark(*_ch09_seeds(term))
+    score = dict(zip(b["names"], b["mean"]))
+    return bool(min(score[CH09_CQL], score[CH09_IQL]) > 90.0
+                and abs(score[CH09_CQL] - score[CH09_IQL]) < CH09_TIE)
+
+
+def ch09_leash_sweep(term) -> bool:
+    """The text before cell "leash_sweep": at eps = 1 the constraint "scores as well as CQL and
+    IQL" (over 90, within 5 points of CQL at alpha = 1 on the same 3 seeds), and the leash at 0.5
+    scores below it (the benchmark's ordering holds for a moderate leash, not for every leash)."""
+    s = _ch09_sweeps(*_ch09_seeds(term))
+    leash = dict(zip(CH09_LEASHES, (m for m, _ in s["leash"])))
+    cql = dict(zip(CH09_ALPHAS, (m for m, _ in s["alpha"])))
+    return bool(leash[1.0] > 90.0 and abs(leash[1.0] - cql[1.0]) < CH09_TIE and leash[0.5] < leash[1.0] - CH09_TIE)
+
+
+def ch09_alpha_sweep(term) -> bool:
+    """The text before cell "leash_sweep" on CQL's strength: alpha = 0 is naive FQI (under 10), a
+    small alpha (0.1 and 1) is enough (over 90), a large one (10) is over-conservative (under 10),
+    and trained on the whole log at alpha = 10 CQL takes the log's favourite turn at J, towards D."""
+    from labkit import capstone as C
+    s = _ch09_sweeps(*_ch09_seeds(term))
+    cql = dict(zip(CH09_ALPHAS, (m for m, _ in s["alpha"])))
+    data = _ch09_data(_ch09_seeds(term)[0])
+    strong = C.cql_q(data, ch09_cql_penalty, 10.0)[0]
+    to_dead_end = C.shortest_path_actions(C.DEAD_END)[C.JUNCTION]
+    return bool(cql[0.0] < 10.0 and cql[0.1] > 90.0 and cql[1.0] > 90.0 and cql[10.0] < 10.0
+                and strong[C.JUNCTION].argmax() == to_dead_end)
 
 
 def ch09_no_stitching(term) -> bool:
@@ -1457,8 +1535,14 @@ CLAIMS = [
     Claim("ch09_capstone", "the maze log has no trajectory from S to G, and at J it turns to the dead end over "
           "1.5x as often as to G (so BC turns to D there)", ("data:ch09_maze",), ch09_log_stitches),
     Claim("ch09_capstone", "random never reaches G (-100); on the mean over 5 seeds BC < policy constraint < CQL "
-          "and IQL, BC 30 below both, CQL and IQL over 90 (visible check q4_benchmark)",
+          "and IQL, BC 30 below both, CQL and IQL over 90 (visible check q6_benchmark)",
           ("ch09-seed", "data:ch09_maze"), ch09_ranking),
+    Claim("ch09_capstone", "CQL and IQL tie: both over 90 and within 5 points of each other on the mean over 5 seeds",
+          ("ch09-seed", "data:ch09_maze"), ch09_tie),
+    Claim("ch09_capstone", "the leash at eps = 1 scores over 90, as CQL does (within 5), and eps = 0.5 clearly below "
+          "it (3 seeds)", ("ch09-seed", "data:ch09_maze"), ch09_leash_sweep),
+    Claim("ch09_capstone", "CQL at alpha = 0 and 10 scores under 10, at 0.1 and 1 over 90 (3 seeds); at alpha = 10 "
+          "it turns to D at J", ("ch09-seed", "data:ch09_maze"), ch09_alpha_sweep),
     Claim("ch09_capstone", "BC scores about as well as random and naive FQI never leaves the start area: both under "
           "10 on the mean over 5 seeds", ("ch09-seed", "data:ch09_maze"), ch09_no_stitching),
     Claim("ch09_capstone", "naive FQI believes the start is almost free yet every episode runs out stuck next to S; "

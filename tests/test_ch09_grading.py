@@ -11,8 +11,8 @@ from conftest import assert_loses_exactly, assert_loses_its_todo_only, cells, gr
 
 LAB = "ch09_capstone"
 
-# TODO -> the graded cells whose values come from it: the benchmark (q4) runs q1, q2 and q3.
-DOWNSTREAM = {"q1": {"q4"}, "q2": {"q4"}, "q3": {"q4"}, "q5": set(),
+# TODO -> the graded cells whose values come from it: the benchmark (q6) runs q1 to q5.
+DOWNSTREAM = {"q1": {"q6"}, "q2": {"q6"}, "q3": {"q6"}, "q4": {"q6"}, "q5": {"q6"}, "q7": set(),
               "qnaive": set(), "qbc": set(), "qpc": set(), "qcql": set(), "qiql": set(), "qdiffuser": set()}
 
 _SCORE = "return 100.0 * (np.asarray(returns, dtype=float) - float(r_random)) / gap"
@@ -26,6 +26,11 @@ _LOOP = ("        done = False\n"
          "            done = terminated or truncated")
 _TABLE = "return per_seed.mean(axis=1), per_seed.std(axis=1)"
 _PER_SEED = "per_seed = np.asarray(scores, dtype=float).mean(axis=2)"
+_PENALTY = "return alpha * (soft_max - data_value).mean()"
+_LSE = "soft_max = torch.logsumexp(q_values, dim=1)"
+_ADV = "advantage = q[obs, np.asarray(actions, dtype=int)] - np.asarray(v, dtype=float)[obs]"
+_W = "return np.minimum(np.exp(beta * advantage), w_max)"
+_PI = "return np.where(total > 0, mass / np.where(total > 0, total, 1.0), 1.0 / n_actions)"
 
 # (student id, TODO, cell grade_id, text in the reference, the wrong version); a mutant that
 # changes two places gives tuples of texts and wrong versions.
@@ -66,7 +71,26 @@ MUTANTS = [
     ("q3_sample_std", "q3", "q3_results_table", _TABLE, "return per_seed.mean(axis=1), per_seed.std(axis=1, ddof=1)"),
     ("qpc_wrong_catch", "qpc", "quiz_answer", 'CATCH.letter("leash")', 'CATCH.letter("no_stitch")'),
     ("qcql_wrong_leak", "qcql", "quiz_answer", 'LEAK.letter("pushdown")', 'LEAK.letter("constraint")'),
-    ("q5_wrong_letter", "q5", "q5_answer", 'Q5.letter("calibrated")', 'Q5.letter("stronger_pushdown")'),
+    # TODO 4, the CQL(H) regulariser re-entered
+    ("q4_wrong_sign", "q4", "q4_cql_penalty", _PENALTY, "return alpha * (data_value - soft_max).mean()"),
+    ("q4_max_not_logsumexp", "q4", "q4_cql_penalty", _LSE, "soft_max = q_values.max(dim=1).values"),
+    ("q4_penalises_the_data_action", "q4", "q4_cql_penalty", _PENALTY,
+     "return alpha * (soft_max + data_value).mean()"),
+    ("q4_no_data_term", "q4", "q4_cql_penalty", _PENALTY, "return alpha * soft_max.mean()"),
+    ("q4_sum_not_mean", "q4", "q4_cql_penalty", _PENALTY, "return alpha * (soft_max - data_value).sum()"),
+    ("q4_logsumexp_over_the_batch", "q4", "q4_cql_penalty", _LSE, "soft_max = torch.logsumexp(q_values, dim=0).mean()"),
+    ("q4_naive_logsumexp", "q4", "q4_cql_penalty", _LSE, "soft_max = torch.log(torch.exp(q_values).sum(dim=1))"),
+    # TODO 5, AWR re-entered
+    ("q5_no_exponent", "q5", "q5_awr", _W, "return np.minimum(beta * advantage, w_max)"),
+    ("q5_weights_on_q", "q5", "q5_awr", _ADV, "advantage = q[obs, np.asarray(actions, dtype=int)]"),
+    ("q5_advantage_sign_flipped", "q5", "q5_awr", _ADV,
+     "advantage = np.asarray(v, dtype=float)[obs] - q[obs, np.asarray(actions, dtype=int)]"),
+    ("q5_clips_before_exp", "q5", "q5_awr", _W, "return np.exp(np.minimum(beta * advantage, w_max))"),
+    ("q5_no_clip", "q5", "q5_awr", _W, "return np.exp(beta * advantage)"),
+    ("q5_normalised_over_all_states", "q5", "q5_awr", _PI,
+     "return np.where(total > 0, mass / mass.sum(), 1.0 / n_actions)"),
+    ("q5_unvisited_zero", "q5", "q5_awr", _PI, "return mass / np.where(total > 0, total, 1.0)"),
+    ("q7_wrong_letter", "q7", "q7_answer", 'Q7.letter("calibrated")', 'Q7.letter("stronger_pushdown")'),
 ]
 
 
@@ -79,13 +103,14 @@ def test_every_graded_cell_is_a_column(graded):
     row = graded["reference"]
     assert set(cells(row)) == {"qnaive_check", "qbc_check", "qpc_check", "qcql_check", "qiql_check",
                                "qdiffuser_check", "q1_visible", "q1_hidden", "q2_visible", "q2_hidden",
-                               "q3_visible", "q3_hidden", "q4_benchmark", "q5_check"}, row
+                               "q3_visible", "q3_hidden", "q4_visible", "q4_hidden", "q5_visible", "q5_hidden",
+                               "q6_benchmark", "q7_check"}, row
 
 
 def test_reference_scores_full_marks(graded):
     row = graded["reference"]
     assert row["status"] == "graded", row
-    assert float(row["total"]) == float(row["max"]) == 19, row
+    assert float(row["total"]) == float(row["max"]) == 25, row
 
 
 def test_blank_lab_scores_zero_without_crashing(graded):
@@ -105,18 +130,31 @@ def test_a_plausible_mistake_loses_its_todo_and_nothing_independent(graded, stud
 
 
 # The quiz is graded per method, and the frontier question on its own.
-@pytest.mark.parametrize("student", ["qpc_wrong_catch", "qcql_wrong_leak", "q5_wrong_letter"])
+@pytest.mark.parametrize("student", ["qpc_wrong_catch", "qcql_wrong_leak", "q7_wrong_letter"])
 def test_a_wrong_quiz_entry_loses_exactly_its_point(graded, student):
     assert_loses_exactly(graded, student, student.split("_")[0])
 
 
+# Mistakes the benchmark cannot see, so only their own hidden checks fail (measured on the
+# lecture term: the same mean and std over the 5 seeds): a private step budget happens to match
+# MazeEnv's own time limit; the maze's expert beats random, so |expert - random| is the gap
+# there; the maze's values (-25 to -100) never overflow a naive exp; pushing the data action
+# down with the others, or dropping the data term, still leaves every unlogged action below
+# the logged ones on this log; V(s) is one number per state, so exp(beta Q) is exp(beta A)
+# times a per-state constant that weighted cloning normalises away (up to the clip); clipping
+# or not, and the rows of cells the log never acted in, change some rows of IQL's policy but,
+# measured, not the returns of its episodes.
+BENCHMARK_SURVIVORS = ("q2_own_step_budget", "q1_absolute_gap", "q4_naive_logsumexp",
+                       "q4_penalises_the_data_action", "q4_no_data_term", "q5_weights_on_q",
+                       "q5_clips_before_exp", "q5_no_clip", "q5_unvisited_zero")
+
+
 def test_every_capstone_mistake_also_breaks_the_benchmark(graded):
-    """The benchmark cell runs the three TODOs: a wrong one cannot reproduce the reference table
-    (a private step budget happens to match MazeEnv's own time limit, and the maze's expert
-    beats random so |expert - random| is the gap there: only their hidden checks fail)."""
+    """The benchmark cell runs the five TODOs: a wrong one cannot reproduce the reference table,
+    except the ones in BENCHMARK_SURVIVORS."""
     for student, todo, *_ in MUTANTS:
-        if todo in ("q1", "q2", "q3") and student not in ("q2_own_step_budget", "q1_absolute_gap"):
-            assert cells(graded[student])["q4_benchmark"] == 0, student
+        if todo in ("q1", "q2", "q3", "q4", "q5") and student not in BENCHMARK_SURVIVORS:
+            assert cells(graded[student])["q6_benchmark"] == 0, student
 
 
 def test_hidden_checks_catch_what_visible_checks_miss(graded):

@@ -1,12 +1,14 @@
 """The chapter 9 reference reproduces the lecture's D4RL claim on a stitching maze
-(imitation < policy constraint < conservative / in-sample, BC far below CQL and IQL, on the
-mean over seeds), for this term and for other terms' logs and seeds; the maze, its log and
-the five given methods behave as the lab says; the "Watch them drive" demo works."""
+(imitation far below CQL and IQL, which tie near the expert; the policy constraint in
+between at its fixed leash, on the mean over seeds), for this term and for other terms' logs
+and seeds; the maze, its log and the five methods behave as the lab says (CQL is the CQL(H)
+objective's fixed point, IQL's policy the advantage-weighted one); the demo works."""
 import time
 
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
 from conftest import load_reference
 from labkit import capstone
@@ -16,8 +18,31 @@ from labkit.term import parse_term, term_seed
 
 LAB = "ch09_capstone"
 BC, NAIVE, PC = "BC", "naive FQI", "policy constraint"
-CQL, IQL = "CQL (count pessimism)", "IQL (tabular)"
+CQL, IQL = "CQL", "IQL"
 FAR_BELOW = 30.0     # "BC clearly below CQL and IQL": at least this many points on the mean
+
+
+def _penalty(q, a, alpha):
+    """This file's CQL(H) regulariser: alpha * mean(logsumexp_a Q - Q(s, a_data)), stable."""
+    m = q.max(dim=1, keepdim=True).values
+    lse = m.squeeze(1) + torch.log(torch.exp(q - m).sum(dim=1))
+    return alpha * (lse - q[torch.arange(len(a)), a]).mean()
+
+
+def _weights(q, v, s, a, beta, w_max=100.0):
+    return np.clip(np.exp(beta * (q[s, a] - v[s])), None, w_max)
+
+
+def _awr(w, s, a, n_s, n_a):
+    pi = np.full((n_s, n_a), 1.0 / n_a)
+    for state in np.unique(s):
+        at = s == state
+        pi[state] = np.bincount(a[at], weights=w[at], minlength=n_a) / w[at].sum()
+    return pi
+
+
+def _train(data):
+    return capstone.train_all(data, _penalty, _weights, _awr)
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +69,7 @@ def _benchmark(data, first_seed, n_seeds=5, n_episodes=40):
     hi = _evaluate(env, TablePolicy(capstone.expert_table(), first_seed), 200, first_seed + 1).mean()
     per_seed = {name: [] for name in capstone.METHODS}
     for seed in first_seed + np.arange(n_seeds):
-        trained = capstone.train_all(capstone.bootstrap(data, int(seed)))
+        trained = _train(capstone.bootstrap(data, int(seed)))
         for name, (policy, _) in trained.items():
             R = _evaluate(env, TablePolicy(policy, int(seed)), n_episodes, int(seed) + 1000)
             per_seed[name].append(100 * (R.mean() - lo) / (hi - lo))
@@ -56,6 +81,7 @@ def _assert_ranking(score):
     assert bc < pc < min(cql, iql), score
     assert bc + FAR_BELOW < min(cql, iql), score
     assert min(cql, iql) > 90 and score[NAIVE][0] < 10, score
+    assert abs(cql - iql) < 5, score                                  # the tie of section 8
 
 
 def test_the_reference_reproduces_the_lectures_ranking(ref):
@@ -134,31 +160,66 @@ def test_the_maze_env_follows_the_gymnasium_api_and_refuses_to_step_past_the_end
 def test_the_given_methods_do_what_the_lab_says():
     data = load_dataset("ch09_maze")
     tables = capstone.LogTables.from_log(data)
-    trained = capstone.train_all(data)
+    trained = _train(data)
     logged, visited = tables.logged, tables.visited
     for name, (policy, _) in trained.items():
         assert policy.shape == (capstone.N_STATES, 4) and np.allclose(policy.sum(axis=1), 1.0), name
     # naive FQI believes the start is about to arrive; its episodes never do
     _, q_naive = trained[NAIVE]
     assert q_naive[START].max() > -5 and (q_naive[~logged] == 0).all()
-    # the conservative Q pins unlogged pairs at the worst value and lower-bounds the expert's value
+    # CQL started every unlogged pair at the same optimistic 0 and pushed each below the best
+    # logged value of its state; its belief at S lower-bounds the expert's discounted value
     policy, q_cql = trained[CQL]
-    assert (q_cql[~logged] == capstone.WORST_VALUE).all()
+    for s in np.flatnonzero(visited & ~logged.all(axis=1)):
+        assert q_cql[s, ~logged[s]].max() < q_cql[s, logged[s]].max() - 1.0, s
     expert_value = -(1 - capstone.GAMMA ** 24) / (1 - capstone.GAMMA)
     assert q_cql[START].max() < expert_value
-    # IQL only ever defines Q on logged pairs; both CQL and IQL take logged actions only
+    # IQL only ever defines Q on logged pairs; CQL, IQL and the leash take logged actions only
     _, q_iql = trained[IQL]
     assert np.isnan(q_iql[~logged]).all() and np.isfinite(q_iql[logged]).all()
     for name in (CQL, IQL, PC):
         assert (trained[name][0][visited][~logged[visited]] == 0).all(), name
-    # the leash: eps = 0 is the logged frequencies, eps = 1 the greedy in-sample (IQL-like) policy
+    # the leash: eps = 0 is the logged frequencies, eps = 1 the greedy in-sample policy
     beta = capstone.LogTables.from_log(data).counts[visited]
     p0, _ = capstone.leashed_policy(tables, 0.0)
     np.testing.assert_allclose(p0[visited], beta / beta.sum(axis=1, keepdims=True))
     p1, _ = capstone.leashed_policy(tables, 1.0)
     assert set(np.unique(p1[visited])) <= {0.0, 1.0}
+    assert capstone.LEASH == 0.5 and capstone.CQL_ALPHA == 1.0
     # BC copies the majority: at J it turns to the dead end
     assert trained[BC][0][JUNCTION].argmax() == capstone.shortest_path_actions(capstone.DEAD_END)[JUNCTION]
+
+
+@pytest.mark.parametrize("alpha", [0.3, 1.0])
+def test_cql_settles_at_the_stationary_point_of_the_cql_objective(alpha):
+    """Run long enough, capstone.cql_q stops where the gradient of the CQL(H) objective vanishes
+    at every logged pair: n(s,a) (Q - y) + alpha (n(s) softmax_a Q(s, .) - n(s,a)) = 0, with y the
+    mean reward plus gamma times the expected max of Q at s' (this file's own algebra)."""
+    data = capstone.bootstrap(load_dataset("ch09_maze"), 3)
+    tables = capstone.LogTables.from_log(data)
+    _, q = capstone.cql_q(data, _penalty, alpha, n_iters=4000)
+    y = tables.backup(q.max(axis=1))
+    n, n_s = tables.counts, tables.counts.sum(axis=1, keepdims=True)
+    soft = np.exp(q - q.max(axis=1, keepdims=True))
+    soft /= soft.sum(axis=1, keepdims=True)
+    residual = n * (q - y) + alpha * (n_s * soft - n)
+    assert np.abs(residual[tables.logged]).max() < 1e-3
+    # so a logged pair's value is its backup minus alpha (pi / pi_beta - 1): below it where the
+    # learned policy favours the action more than the log did
+    fav = tables.logged & (soft > n / np.maximum(n_s, 1.0))
+    assert (q[fav] < y[fav]).all()
+
+
+def test_iqls_policy_is_the_advantage_weighted_one():
+    data = capstone.bootstrap(load_dataset("ch09_maze"), 5)
+    policy, q = _train(data)[IQL]
+    _, q_alone, v = capstone.tabular_iql(capstone.LogTables.from_log(data), capstone.IQL_TAU, with_v=True)
+    np.testing.assert_array_equal(np.isnan(q), np.isnan(q_alone))
+    s, a = data["observations"], data["actions"]
+    w = np.minimum(np.exp(capstone.IQL_BETA * (q_alone[s, a] - v[s])), capstone.IQL_W_MAX)
+    np.testing.assert_allclose(policy, _awr(w, s, a, capstone.N_STATES, 4), atol=1e-12)
+    # beta = 10 is nearly greedy on this log, but not exactly: some rows stay stochastic
+    assert (policy.max(axis=1) < 1.0).any()
 
 
 def _weighted_expectile(x, w, tau):
@@ -199,7 +260,14 @@ def test_the_quiz_uses_every_real_option_once_and_no_distractor(ref):
     assert len(matches) == 6
     assert sorted(l for l, _ in matches.values()) == sorted(leak.letter(k) for k in leak.keys if k != "more_data")
     assert sorted(c for _, c in matches.values()) == sorted(catch.letter(k) for k in catch.keys if k != "exact_pi_beta")
-    assert ref["answer_frontier"] == ref["Q5"].letter("calibrated")
+    assert ref["answer_frontier"] == ref["Q7"].letter("calibrated")
+
+
+def test_the_sweeps_are_the_labs_own_settings(ref):
+    assert ref["LEASHES"] == (0.0, 0.25, 0.5, 0.75, 1.0) and ref["ALPHAS"] == (0.0, 0.1, 1.0, 10.0)
+    leash, alpha = np.array(ref["leash_scores"]), np.array(ref["alpha_scores"])
+    print("\nleash", leash[:, 0].round(1), "alpha", alpha[:, 0].round(1))
+    assert leash[2, 0] < leash[4, 0] and alpha[3, 0] < 10 < 90 < alpha[2, 0]
 
 
 def test_the_leash_sweep_goes_from_imitation_to_in_sample(ref):

@@ -115,7 +115,7 @@ def test_the_chapter1_3_5_claims_see_the_worlds_the_labs_draw():
 def test_the_chapter9_claims_see_the_world_the_lab_draws():
     """claims.py replays chapter 9's benchmark, its beliefs cell and its demo with its own
     evaluate, normalised score and results table: on the lecture term its numbers must be the
-    reference notebook's (the visible check q4_benchmark and the text the claims stand for)."""
+    reference notebook's (the visible check q6_benchmark and the text the claims stand for)."""
     from labkit import capstone
     term = current()
     ref = load_reference("ch09_capstone")
@@ -130,6 +130,11 @@ def test_the_chapter9_claims_see_the_world_the_lab_draws():
     np.testing.assert_allclose(bench["scores"], ref["scores"], rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(bench["mean"], ref["score_mean"], rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(bench["std"], ref["score_std"], rtol=1e-12, atol=1e-12)
+    # cell "leash_sweep": the leash's and CQL's alpha's scores over the first 3 seeds
+    sweeps = claims._ch09_sweeps(data_seed, first)
+    assert (claims.CH09_LEASHES, claims.CH09_ALPHAS) == (ref["LEASHES"], ref["ALPHAS"])
+    np.testing.assert_allclose(sweeps["leash"], ref["leash_scores"], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(sweeps["alpha"], ref["alpha_scores"], rtol=1e-12, atol=1e-12)
     # cell "beliefs" leaves its last method's (IQL's) numbers behind
     policy, q = ref["trained_full"][claims.CH09_IQL]
     believed, worth = claims._ch09_beliefs(data_seed, first)[claims.CH09_IQL]

@@ -10,16 +10,15 @@ Given code for the lab `ch09_capstone`:
   navigator drove between landmarks, S -> dead end, dead end -> G and G -> S, but never
   from S to G. Reaching G from S needs the pieces stitched at the junction J.
 - ``LogTables``: the counts, mean rewards and next-state frequencies of a log.
-- Five offline methods, each a few lines of tabular code written so that they are NOT
-  the answers to earlier chapters' TODOs (other formulations of the same ideas):
-  ``bc_mode`` (ch. 1), ``naive_fqi`` (ch. 2), ``leashed_policy`` (ch. 4: a total-variation
-  leash, not a KL one or a support filter), ``count_pessimistic_q`` (ch. 5: pessimism
-  from counts, not the CQL loss) and ``tabular_iql`` (ch. 6: V follows the expectile
-  loss by plain gradient steps taken in turn with the Q backups, as IQL's two networks
-  train, not the reweighted means of chapter 6; a greedy in-sample policy, not the
-  advantage-weighted one). Each is the fixed point of one sweep over the log's tables,
-  not a given number of backups over transition arrays, and no function here returns
-  the answer of an earlier TODO.
+- The five offline methods' loops: ``bc_mode`` (ch. 1), ``naive_fqi`` (ch. 2),
+  ``leashed_policy`` (ch. 4: a total-variation leash, not a KL one or a support filter),
+  ``cql_q`` (ch. 5: fitted Q iteration whose fits take gradient steps on the Bellman error
+  plus the CQL(H) regulariser, the lab's own ``cql_penalty``) and ``iql_awr`` (ch. 6: V by
+  gradient steps on the expectile loss taken in turn with the Q backups, as IQL's two
+  networks train, not the reweighted means of chapter 6; then advantage-weighted
+  extraction with the lab's own ``awr_weights`` and ``awr_policy``). The maths of every
+  TODO of the course stays in the lab: CQL and IQL take the student's functions as
+  arguments.
 - ``TablePolicy`` (a seeded actor for a table of action probabilities), pictures and the
   "Watch them drive" demo.
 
@@ -65,6 +64,10 @@ GAMMA = 0.99
 N_ITERS = 400        # at most this many sweeps of the tabular backups ...
 IQL_SWEEPS = 4000    # ... (IQL's V moves by gradient steps: more, smaller sweeps) ...
 TOL = 1e-9           # ... stopping once no value moves by more than this
+LEASH = 0.5          # the policy constraint's eps, fixed before any result: half-way (see leashed_policy)
+CQL_ALPHA = 1.0      # CQL: the regulariser's strength ...
+CQL_ITERS, CQL_STEPS, CQL_LR = 300, 1, 1.0   # ... fitted Q iterations, gradient steps per fit, step size
+IQL_TAU, IQL_BETA, IQL_W_MAX = 0.9, 10.0, 100.0   # IQL: expectile, AWR temperature, weight clip (ch. 6)
 # The log: (from, to, number of trajectories). No piece goes from S to G.
 PIECES = (("S", "D", 16), ("D", "G", 8), ("G", "S", 8))
 LOGGER_NOISE = 0.1   # the navigator takes a uniformly random action this often
@@ -320,24 +323,7 @@ def leashed_policy(tables: LogTables, eps: float = 0.5, n_iters: int = N_ITERS):
     return leashed(q), q
 
 
-def count_pessimistic_q(tables: LogTables, alpha: float = 1.0, n_iters: int = N_ITERS):
-    """Conservatism (ch. 5), from counts: a Q that no unlogged action can out-score.
-
-    Every pair the log never took is pinned at the worst value there is (-1 / (1 - gamma):
-    never arriving), and every logged pair pays a pessimism penalty alpha / sqrt(n(s, a))
-    that shrinks as its evidence grows. Then the plain max over *all* actions is safe: it
-    avoids unseen actions on its own. CQL learns this kind of pessimism with the penalty
-    of chapter 5 (largest where pi_beta is smallest); here the counts set it directly.
-    """
-    penalty = alpha / np.sqrt(np.maximum(tables.counts, 1.0))
-
-    def sweep(q):
-        return np.where(tables.logged, tables.backup(q.max(axis=1)) - penalty, WORST_VALUE)
-    q = _fixed_point(sweep, np.where(tables.logged, 0.0, WORST_VALUE), n_iters)
-    return _one_hot(q.argmax(axis=1)), q
-
-
-def tabular_iql(tables: LogTables, tau: float = 0.9, n_iters: int = IQL_SWEEPS):
+def tabular_iql(tables: LogTables, tau: float = IQL_TAU, n_iters: int = IQL_SWEEPS, with_v: bool = False):
     """In-sample learning (ch. 6): IQL on a table; Q is only ever defined on logged pairs.
 
     As IQL trains its two networks, V and Q take turns: Q(s, a) backs up V(s') over the
@@ -347,7 +333,8 @@ def tabular_iql(tables: LogTables, tau: float = 0.9, n_iters: int = IQL_SWEEPS):
     the actions logged at s (weighted by how often each was). A cell where the log never
     acted has nothing to take an expectile of: it counts as a dead end (the worst value).
     The policy takes the best logged action (the large-temperature limit of the
-    advantage-weighted policy).
+    advantage-weighted policy; the capstone's IQL row uses the advantage-weighted one,
+    ``iql_awr``). Returns (policy, q), and V too with ``with_v``.
     """
     seen, counts = tables.visited, tables.counts
     visits = counts.sum(axis=1)                                            # (S,)
@@ -359,27 +346,92 @@ def tabular_iql(tables: LogTables, tau: float = 0.9, n_iters: int = IQL_SWEEPS):
         u = np.where(tables.logged, q_of(v) - v[:, None], 0.0)             # (S, A) residuals, logged only
         pull = np.where(u > 0, tau, 1.0 - tau) * counts * u                # asymmetric, per transition
         return np.where(seen, v + pull.sum(axis=1) / np.maximum(visits, 1.0), WORST_VALUE)
-    q = q_of(_fixed_point(sweep, np.where(seen, 0.0, WORST_VALUE), n_iters))
+    v = _fixed_point(sweep, np.where(seen, 0.0, WORST_VALUE), n_iters)
+    q = q_of(v)
     policy = random_table()
     policy[seen] = _one_hot(np.nanargmax(q[seen], axis=1))
+    return (policy, q, v) if with_v else (policy, q)
+
+
+def cql_q(data: dict, penalty, alpha: float = CQL_ALPHA, n_iters: int = CQL_ITERS,
+          n_steps: int = CQL_STEPS, lr: float = CQL_LR):
+    """Conservatism (ch. 5): Q-learning with the CQL(H) regulariser, on a table.
+
+    penalty: the lab's ``cql_penalty(q_values (B, A) tensor, actions (B,), alpha)``, the
+    CQL(H) regulariser of a batch (chapter 5's TODO 1, re-entered in this lab); this loop
+    only calls it. Fitted Q iteration on the whole log as one batch: every iteration fixes
+    the targets r + gamma * max over *all* actions of Q(s', .) (0 after the goal), then
+    takes ``n_steps`` gradient steps on  mean (Q(s, a) - target)^2 / 2 + penalty(Q[s], a, alpha).
+    The table starts at 0 everywhere, so at first the max finds the unlogged zeros, as
+    naive FQI's does; only the regulariser pushes them down. Each entry's gradient is
+    divided by a bound on the loss's curvature there (a per-entry step size, so rare pairs
+    learn as fast as common ones; it changes no fixed point). A cell the log never acted
+    in has no gradient: its policy is uniform.
+    """
+    import torch
+    obs, act = np.asarray(data["observations"], int), np.asarray(data["actions"], int)
+    s, a = torch.as_tensor(obs), torch.as_tensor(act)
+    r = torch.as_tensor(np.asarray(data["rewards"], dtype=float))
+    s2 = torch.as_tensor(np.asarray(data["next_observations"], int))
+    cont = torch.as_tensor((~np.asarray(data["terminals"], bool)).astype(float))
+    pairs = np.zeros((N_STATES, N_ACTIONS))
+    np.add.at(pairs, (obs, act), 1.0)
+    visits = pairs.sum(axis=1)
+    # A diagonal step size: the loss's curvature at (s, a) is at most (n(s, a) + alpha n(s) / 2) / N
+    # (the Bellman term's and the log-sum-exp's), so one step of size 1 / curvature never overshoots.
+    step = torch.as_tensor(lr * len(obs) / np.maximum(pairs + 0.5 * alpha * visits[:, None], 1e-9))
+    q = torch.zeros((N_STATES, N_ACTIONS), dtype=torch.float64)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)               # a 168-entry table: extra threads only cost time
+    try:
+        for _ in range(int(n_iters)):
+            target = r + GAMMA * cont * q[s2].max(dim=1).values                  # fixed during the fit
+            for _ in range(int(n_steps)):
+                q.requires_grad_(True)
+                objective = 0.5 * ((q[s, a] - target) ** 2).mean() + penalty(q[s], a, alpha)
+                q = (q - step * torch.autograd.grad(objective, q)[0]).detach()
+    finally:
+        torch.set_num_threads(threads)
+    q = q.numpy()
+    policy = random_table()
+    seen = visits > 0
+    policy[seen] = _one_hot(q[seen].argmax(axis=1))
     return policy, q
 
 
-METHODS = {
-    "BC": bc_mode,
-    "naive FQI": naive_fqi,
-    "policy constraint": leashed_policy,
-    "CQL (count pessimism)": count_pessimistic_q,
-    "IQL (tabular)": tabular_iql,
-}
-COLOURS = {"BC": GREY, "naive FQI": WARM, "policy constraint": BLUE,
-           "CQL (count pessimism)": TEAL, "IQL (tabular)": PURPLE}
+def iql_awr(data: dict, weights_of, policy_of, tau: float = IQL_TAU, beta: float = IQL_BETA,
+            w_max: float = IQL_W_MAX, n_iters: int = IQL_SWEEPS):
+    """In-sample learning (ch. 6): IQL on a table, then advantage-weighted extraction.
+
+    V and Q as in ``tabular_iql`` (V by gradient steps on the expectile loss, Q backing up
+    V over the logged transitions; Q is defined on logged pairs only). The policy is
+    chapter 6's advantage-weighted regression, from the lab's re-entered TODO functions:
+    ``weights_of(q, v, observations, actions, beta, w_max)`` (the clipped weights of the
+    logged transitions) and ``policy_of(weights, observations, actions, N_STATES,
+    N_ACTIONS)`` (weighted cloning). Returns (policy, q).
+    """
+    _, q, v = tabular_iql(LogTables.from_log(data), tau, n_iters, with_v=True)
+    obs, act = np.asarray(data["observations"], int), np.asarray(data["actions"], int)
+    weights = np.asarray(weights_of(q, v, obs, act, beta, w_max), dtype=float)
+    return np.asarray(policy_of(weights, obs, act, N_STATES, N_ACTIONS), dtype=float), q
 
 
-def train_all(data: dict) -> dict:
-    """Every method of ``METHODS`` trained on ``data``: {name: (policy (S, A), q (S, A))}."""
+METHODS = ("BC", "naive FQI", "policy constraint", "CQL", "IQL")
+COLOURS = {"BC": GREY, "naive FQI": WARM, "policy constraint": BLUE, "CQL": TEAL, "IQL": PURPLE}
+
+
+def train_all(data: dict, cql_penalty, awr_weights, awr_policy) -> dict:
+    """Every method of ``METHODS`` trained on ``data``: {name: (policy (S, A), q (S, A))}.
+
+    cql_penalty, awr_weights, awr_policy: the lab's TODO functions (chapter 5's CQL(H)
+    regulariser, chapter 6's advantage weights and weighted cloning), which CQL and IQL use.
+    The policy constraint's leash is ``LEASH`` (fixed before any result: see ``leashed_policy``).
+    """
     tables = LogTables.from_log(data)
-    return {name: method(tables) for name, method in METHODS.items()}
+    return {"BC": bc_mode(tables), "naive FQI": naive_fqi(tables),
+            "policy constraint": leashed_policy(tables, LEASH),
+            "CQL": cql_q(data, cql_penalty),
+            "IQL": iql_awr(data, awr_weights, awr_policy)}
 
 
 class TablePolicy:
@@ -461,7 +513,7 @@ def plot_scores(ax, names, mean, std, published=None) -> None:
     ax.set_xticks(x, [n.replace(" (", "\n(") for n in names], fontsize=8)
     ax.set_ylabel("D4RL normalised score")
     ax.set_ylim(min(-10.0, float(np.min(mean)) - 10), 120)
-    ax.set_title("The capstone: imitation < policy constraint < conservative / in-sample", fontsize=9)
+    ax.set_title("The capstone benchmark (D4RL normalised score, mean ± std over seeds)", fontsize=9)
 
 
 class PathRecorder(gym.Wrapper):

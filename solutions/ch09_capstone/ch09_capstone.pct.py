@@ -15,7 +15,7 @@
 # that fails on a frozen log, and three structurally different ways to make it work,
 # plus a generative model that sidesteps the problem. This lab puts the whole lecture on
 # one page, then tests its benchmark claim yourself: on a maze whose log never goes from
-# the start to the goal, **imitation < policy constraint < conservative / in-sample**.
+# the start to the goal, is it **imitation < policy constraint < conservative / in-sample**?
 #
 # **You will**
 # 1. match each method of the cheat sheet to how it blocks the out-of-distribution (OOD)
@@ -24,10 +24,12 @@
 # 3. write the evaluation loop that rolls a policy out in a Gymnasium environment for
 #    many episodes, reproducibly;
 # 4. write the results table: mean and standard deviation over seeds;
-# 5. run BC, naive fitted Q iteration, a policy constraint, CQL and IQL on a stitching
-#    maze over several seeds, and compare the ranking with the published D4RL AntMaze
-#    results;
-# 6. read the frontier (Cal-QL, DR3) and answer a question on it.
+# 5. re-enter your chapter 5 CQL(H) regulariser and your chapter 6 advantage-weighted
+#    extraction, which the capstone's CQL and IQL run on;
+# 6. run BC, naive fitted Q iteration, a policy constraint, CQL and IQL on a stitching
+#    maze over several seeds, see which orderings are robust and which depend on a
+#    setting, and compare them with the published D4RL AntMaze results;
+# 7. read the frontier (Cal-QL, DR3) and answer a question on it.
 #
 # **How this lab works.** Cells marked *TODO* are yours: replace
 # `raise NotImplementedError()` with your code. The cell after each TODO runs
@@ -41,12 +43,17 @@
 # Given: imports and the course's support package.
 import numpy as np
 import matplotlib.pyplot as plt
+import torch
 
 from labkit import capstone
 from labkit.capstone import MazeEnv, TablePolicy, expect_match
 from labkit.checks import expect_array, expect_choice, expect_close, expect_float, grading_rng, record
-from labkit.datasets import load_dataset
+from labkit.cql import expect_scalar_tensor
+from labkit.datasets import load_dataset, support_mask
+from labkit.iql import RecordingQ, expect_policy
 from labkit.term import Choices, term_int
+
+torch.set_num_threads(1)   # the tensors here are tiny: one thread is fastest (and fair on a shared machine)
 
 # %% [markdown]
 # ## 1. The one failure, three fixes: the cheat sheet
@@ -535,12 +542,11 @@ for _scores, _mean, _std in _cases:
 ### END HIDDEN TESTS
 
 # %% [markdown]
-# ## 6. The five methods, compactly
+# ## 6. The five methods
 #
-# `labkit.capstone` gives every method in a few lines of tabular code (read them:
-# `capstone.naive_fqi??` and so on). They are the ideas of chapters 1–6, but written
-# differently from your TODOs there, and all of them learn from the same tables of the
-# log: how often each (cell, action) was logged, its mean reward, and where it led.
+# `labkit.capstone` gives the loops of every method (read them: `capstone.cql_q??` and
+# so on); the two pieces that make CQL and IQL what they are, you write again below, as
+# you wrote them in chapters 5 and 6, and the loops call yours.
 #
 # - **BC** (chapter 1): the most frequently logged action in each cell (D4RL evaluates
 #   a BC policy by its most likely action). It never looks at a reward.
@@ -550,43 +556,260 @@ for _scores, _mean, _std in _cases:
 #   value is negative, so that 0 claims "this action reaches the goal at once": the
 #   tabular form of the optimistic extrapolation of chapter 2, and the max finds it.
 # - **Policy constraint** (chapter 4): a *total-variation* leash instead of chapter 4's
-#   KL leash or BCQ filter. The policy may move at most $\varepsilon = 0.5$ of
-#   probability away from the logged action frequencies $\hat\pi_\beta$, and only onto
-#   logged actions; the best policy within that leash is the mixture
+#   KL leash or BCQ filter. The policy may move at most $\varepsilon$ of probability
+#   away from the logged action frequencies $\hat\pi_\beta$, and only onto logged
+#   actions; the best policy within that leash is the mixture
 #   $(1-\varepsilon)\,\hat\pi_\beta + \varepsilon \cdot$ (best logged action). Its Q
 #   backs up that same leashed policy (SARSA-style), so no unlogged action enters a
 #   target.
-# - **CQL, as count-based pessimism** (chapter 5): every pair the log never took is
-#   pinned at the worst value there is, $-1/(1-\gamma)$ (never arriving), and every
-#   logged pair pays a penalty $\alpha/\sqrt{n(s,a)}$ that shrinks with its evidence.
-#   Then the plain max is safe: OOD actions cannot out-score the data. CQL *learns* this
-#   kind of pessimism with the penalty of chapter 5, strongest where $\pi_\beta$ is
-#   smallest; here the counts set it directly.
-# - **IQL, on a table** (chapter 6): $V$ and $Q$ take turns, as IQL's two networks do.
+# - **CQL** (chapter 5): the same fitted Q iteration as naive FQI, from the same
+#   optimistic table of zeros and with the same max over every action in the target,
+#   but each fit minimises the Bellman error **plus the CQL(H) regulariser**
+#   $\alpha\,\big(\log\sum_a e^{Q(s,a)} - Q(s, a_{\text{data}})\big)$ averaged over the
+#   log, by gradient steps on the table: your `cql_penalty` (TODO 4), differentiated by
+#   autograd. Every unlogged action is pushed down by its softmax weight, the logged ones
+#   are pulled up, and the max stops finding the fantasies.
+# - **IQL** (chapter 6): $V$ and $Q$ take turns, as IQL's two networks do.
 #   $Q(s,a) = \bar r + \gamma\,\mathbb E[V(s')]$ over the logged transitions, and $V(s)$
-#   takes one plain gradient step on the expectile loss ($\tau = 0.9$) of the residuals
-#   $Q(s,a) - V(s)$ of the logged actions at $s$ (not chapter 6's reweighted means).
-#   Where both stop moving, $V(s)$ is the upper expectile of the logged actions'
-#   values. The policy takes the best logged action, the large-temperature limit of the
-#   advantage-weighted policy. $Q$ is only ever defined on logged pairs.
+#   takes plain gradient steps on the expectile loss ($\tau = 0.9$) of the residuals
+#   $Q(s,a) - V(s)$ of the logged actions at $s$. Where both stop moving, $V(s)$ is the
+#   upper expectile of the logged actions' values; $Q$ is only ever defined on logged
+#   pairs. The policy is extracted by **advantage-weighted regression** with
+#   temperature $\beta = 10$: your `awr_weights` and `awr_policy` (TODO 5).
 #
+# **Each method's knob is fixed before any result**, by a rule, not by the benchmark:
+# IQL uses the paper's AntMaze settings ($\tau = 0.9$, $\beta = 10$, weights clipped at
+# 100, as in chapter 6); CQL uses $\alpha = 1$, the middle of chapter 5's range; the
+# leash is $\varepsilon = 0.5$, half-way between imitation ($\varepsilon = 0$) and the
+# greedy in-sample policy ($\varepsilon = 1$). Section 8 then sweeps the leash and
+# $\alpha$ and reports the whole sweep, so you can see which conclusions depend on them.
+#
+# ### TODO 4 — the CQL(H) regulariser, again
+# Write `cql_penalty` as in chapter 5 (same contract): `q_values[i]` holds
+# $Q(s_i, \cdot)$ for every action and `actions[i]` is the logged action $a_i$.
+# - The soft max is over **actions** (dim 1); the data term is only the logged action's
+#   value. Average over the batch and multiply by `alpha` once.
+# - Stay in torch (no `.item()`, numpy or `.detach()`): `capstone.cql_q` differentiates it.
+
+# %% nbgrader={"grade": false, "grade_id": "q4_cql_penalty", "locked": false, "schema_version": 3, "solution": true, "task": false}
+def cql_penalty(q_values, actions, alpha):
+    """The CQL(H) regulariser for a batch.
+
+    q_values: (B, A) float tensor, Q(s_i, a) for every action a
+    actions:  (B,) int64 tensor, the logged action a_i of each row
+    alpha:    float >= 0, the strength
+    returns:  scalar (0-dim) tensor, alpha * mean_i (logsumexp_a Q(s_i, a) - Q(s_i, a_i)),
+              differentiable with respect to q_values
+    """
+    ### BEGIN SOLUTION
+    soft_max = torch.logsumexp(q_values, dim=1)                              # (B,) pushes every action down
+    data_value = q_values.gather(1, actions.long().view(-1, 1)).squeeze(1)   # (B,) pulls the logged one up
+    return alpha * (soft_max - data_value).mean()
+    ### END SOLUTION
+
+
+# %% nbgrader={"grade": true, "grade_id": "q4_visible", "locked": true, "points": 1, "schema_version": 3, "solution": false, "task": false}
+# Visible checks for TODO 4.
+# Two equal values, the first logged: log(e^0 + e^0) - 0 = log 2.
+out = cql_penalty(torch.zeros(1, 2, dtype=torch.float64, requires_grad=True), torch.tensor([0]), 1.0)
+value = expect_scalar_tensor(out, "cql_penalty")
+record("q4_visible/two_equal", value)
+expect_close(value, np.log(2.0), "cql_penalty of Q = (0, 0) with a0 logged should be log 2 = 0.6931: "
+             "log-sum-exp over the actions minus the logged action's value")
+# The lecture's s' (Q = 9, 5, 7, a1 logged): log(e^9 + e^5 + e^7) - 5 = 4.1429; alpha scales it.
+q = torch.tensor([[9.0, 5.0, 7.0]], dtype=torch.float64)
+value = expect_scalar_tensor(cql_penalty(q.clone().requires_grad_(), torch.tensor([1]), 2.0), "cql_penalty")
+record("q4_visible/lecture_alpha2", value)
+expect_close(value, 2.0 * (np.log(np.exp(9) + np.exp(5) + np.exp(7)) - 5.0),
+             "cql_penalty at the lecture's s' with alpha = 2 should be 2 x 4.1429 (alpha multiplies the whole "
+             "term, once); with 5 - log(...) the sign is flipped, with 9 - 5 it is a max, not a log-sum-exp",
+             atol=1e-5)
+# A batch of two rows: the mean of 4.1429 (a1 logged) and 0.1429 (a0 logged).
+value = expect_scalar_tensor(cql_penalty(torch.cat([q, q]).requires_grad_(), torch.tensor([1, 0]), 1.0),
+                             "cql_penalty")
+record("q4_visible/batch", value)
+expect_close(value, 2.1429316, "a batch's penalty is the mean over its rows (each row minus its own "
+             "logged action), not the sum", atol=1e-5)
+# Its gradient at Q = (1, 1, 1) with a0 logged: softmax (1/3 each) minus 1 for a0.
+q = torch.ones(1, 3, dtype=torch.float64, requires_grad=True)
+out = cql_penalty(q, torch.tensor([0]), 1.0)
+expect_scalar_tensor(out, "cql_penalty")
+out.backward()
+record("q4_visible/gradient", q.grad.numpy())
+expect_close(q.grad.numpy(), [[-2 / 3, 1 / 3, 1 / 3]], "the gradient at Q = (1, 1, 1), a0 logged, should "
+             "be softmax - onehot = (-2/3, 1/3, 1/3): every action pushed down by its softmax weight, "
+             "the logged one pulled up by 1")
+print("TODO 4: visible checks passed; hidden checks run when your notebook is graded.")
+
+# %% nbgrader={"grade": true, "grade_id": "q4_hidden", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
+# Hidden checks for TODO 4 run here when your notebook is graded.
+### BEGIN HIDDEN TESTS
+_rng, _cases = grading_rng("q4_hidden"), []
+_inputs = []
+for _B, _A, _loc, _scale in [(1, 3, 0.0, 3.0), (9, 4, 1.0, 2.0), (32, 4, -60.0, 5.0), (12, 5, 800.0, 3.0)]:
+    _q = _rng.normal(_loc, _scale, size=(_B, _A))           # the third batch: values of the maze's size
+    _a = _rng.integers(0, _A, size=_B)
+    _a[0] = int(np.argmax(_q[0]))                           # a row whose logged action is its max
+    _a[-1] = int(np.argmin(_q[-1]))                         # and one whose logged action is its min
+    _inputs.append((_q, _a, float(_rng.uniform(0.2, 3.0)), torch.float64))
+_q = _rng.normal(0.0, 2.0, size=(8, 3))
+_inputs.append((_q, _rng.integers(0, 3, size=8), float(_rng.uniform(0.2, 3.0)), torch.float32))
+for _q, _a, _alpha, _dtype in _inputs:
+    _qt = torch.tensor(_q, dtype=_dtype, requires_grad=True)
+    _out = cql_penalty(_qt, torch.tensor(_a), _alpha)
+    _value = expect_scalar_tensor(_out, "cql_penalty")
+    _out.backward()
+    assert _qt.grad is not None, "cql_penalty's result does not depend on q_values"
+    _grad = _qt.grad.double().numpy()
+    assert np.array_equal(_qt.detach().double().numpy(), _q.astype(np.float32 if _dtype == torch.float32 else float)), (
+        "cql_penalty must not modify q_values in place")
+    _tol = dict(rtol=1e-5, atol=1e-6) if _dtype == torch.float32 else dict(rtol=1e-9, atol=1e-9)
+    _hint = ("cql_penalty differs from the reference on a random batch: log-sum-exp over the actions (stable "
+             "for large values), minus the logged action's value only, averaged over the batch, times alpha once")
+    record(f"q4_hidden/value{len(_cases)}", _value, **_tol, hint=_hint)
+    record(f"q4_hidden/grad{len(_cases)}", _grad, **_tol,
+           hint="the gradient of cql_penalty differs from the reference: build the result from torch "
+                "operations on q_values, with nothing detached")
+    _cases.append((_q, _a, _alpha, _value, _grad, _tol))
+### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
+def _ref_penalty(q, a, alpha):
+    m = q.max(axis=1, keepdims=True)
+    w = np.exp(q - m)
+    lse = m[:, 0] + np.log(w.sum(axis=1))
+    rows = np.arange(len(a))
+    value = alpha * np.mean(lse - q[rows, a])
+    grad = w / w.sum(axis=1, keepdims=True)
+    grad[rows, a] -= 1.0
+    return value, alpha * grad / len(a)
+
+for _q, _a, _alpha, _value, _grad, _tol in _cases:
+    _want_value, _want_grad = _ref_penalty(_q, _a, _alpha)
+    expect_close(_value, _want_value, "cql_penalty differs from the reference on a random batch", **_tol)
+    expect_close(_grad, _want_grad, "the gradient of cql_penalty differs from the reference", **_tol)
+### END HIDDEN TESTS
+
+# %% [markdown]
+# ### TODO 5 — advantage weights and the weighted-cloning policy, again
+# Write `awr_weights` and `awr_policy` as in chapter 6 (same contracts). The weight of a
+# logged transition is $w_i = \min\big(\exp(\beta\,(Q(s_i,a_i) - V(s_i))),\ w_{\max}\big)$,
+# and with a table the weighted log-likelihood is maximised per state by weighted counts.
+# - Exponentiate $\beta A$ **then** clip at `w_max`; read $Q$ only at the logged pairs
+#   (the capstone's IQL has no value anywhere else: its table holds nan there).
+# - The policy sums weights per (state, action) and normalises per state; a state the
+#   log never visits is uniform.
+
+# %% nbgrader={"grade": false, "grade_id": "q5_awr", "locked": false, "schema_version": 3, "solution": true, "task": false}
+W_MAX = capstone.IQL_W_MAX   # 100, the clip of the IQL authors' code (chapter 6)
+
+
+def awr_weights(q, v, observations, actions, beta, w_max=W_MAX):
+    """Clipped advantage weights of the logged transitions.
+
+    q:       (S, A) Q table, indexed like a numpy array (q[s, a]); a RecordingQ in the checks
+    v:       (S,) float, the state values
+    observations, actions: (N,) int, the logged pairs
+    beta:    float >= 0, the temperature (0: every weight is 1, plain cloning)
+    w_max:   float, the clip
+    returns: (N,) float, w_i = min(exp(beta * (Q(s_i, a_i) - V(s_i))), w_max)
+    """
+    ### BEGIN SOLUTION
+    obs = np.asarray(observations, dtype=int)
+    advantage = q[obs, np.asarray(actions, dtype=int)] - np.asarray(v, dtype=float)[obs]   # (N,)
+    return np.minimum(np.exp(beta * advantage), w_max)
+    ### END SOLUTION
+
+
+def awr_policy(weights, observations, actions, n_states, n_actions):
+    """Weighted behavioral cloning with a table.
+
+    weights: (N,) float > 0, one per logged transition
+    observations, actions: (N,) int
+    returns: (S, A) float; pi(a|s) = (sum of the weights of the transitions logged at (s, a))
+             / (sum of the weights of the transitions logged at s); uniform where the log never acts
+    """
+    ### BEGIN SOLUTION
+    mass = np.zeros((n_states, n_actions))
+    np.add.at(mass, (np.asarray(observations, dtype=int), np.asarray(actions, dtype=int)),
+              np.asarray(weights, dtype=float))
+    total = mass.sum(axis=1, keepdims=True)                                   # (S, 1)
+    return np.where(total > 0, mass / np.where(total > 0, total, 1.0), 1.0 / n_actions)
+    ### END SOLUTION
+
+
+# %% nbgrader={"grade": true, "grade_id": "q5_visible", "locked": true, "points": 1, "schema_version": 3, "solution": false, "task": false}
+# Visible checks for TODO 5: three logged transitions at state 0 of a 2-state, 3-action table.
+_q = RecordingQ([[1.0, 1.1, 9.0], [9.0, 9.0, 9.0]])                   # only (0, 0) and (0, 1) are logged
+_obs, _act = np.array([0, 0, 0]), np.array([0, 0, 1])
+_w = expect_array(awr_weights(_q, np.array([1.0, 0.0]), _obs, _act, 10.0), (3,), "awr_weights")
+record("q5_visible/weights", _w)
+assert _q.outside(support_mask(_obs, _act, 2, 3)) == 0, "awr_weights read Q at a pair the log never took"
+expect_close(_w, [1.0, 1.0, np.exp(1.0)], "A = Q - V is 0, 0 and 0.1: weights exp(10 * A) = 1, 1, e "
+             "(exponentiate beta * A of the advantage Q - V, not of Q alone)")
+_w = expect_array(awr_weights(RecordingQ([[1.0, 2.0]]), np.array([1.5]), np.array([0, 0]), np.array([0, 1]), 0.0),
+                  (2,), "awr_weights")
+expect_close(_w, [1.0, 1.0], "at beta = 0 every weight is exp(0) = 1: AWR is behavioral cloning")
+_w = expect_array(awr_weights(RecordingQ([[2.0, 0.5]]), np.array([1.0]), np.array([0, 0, 0]), np.array([0, 1, 1]),
+                              10.0, 100.0), (3,), "awr_weights")
+record("q5_visible/clip", _w)
+expect_close(_w, [100.0, np.exp(-5.0), np.exp(-5.0)], "A = 1 gives exp(10) = 22026, clipped to w_max = 100; "
+             "A = -0.5 gives exp(-5) (clip the weight from above, after exponentiating)")
+_pi = expect_policy(awr_policy(np.array([1.0, 1.0, 2.0]), _obs, _act, 3, 3), (3, 3), "awr_policy")
+record("q5_visible/policy", _pi)
+expect_close(_pi[0], [0.5, 0.5, 0.0], "state 0: action 0 carries 1 + 1, action 1 carries 2, out of 4")
+expect_close(_pi[1:], np.full((2, 3), 1 / 3), "states 1 and 2 are never visited: uniform")
+print("TODO 5: visible checks passed; hidden checks run when your notebook is graded.")
+
+# %% nbgrader={"grade": true, "grade_id": "q5_hidden", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
+# Hidden checks for TODO 5 run here when your notebook is graded.
+### BEGIN HIDDEN TESTS
+_rng, _cases = grading_rng("q5_hidden"), []
+for _S, _A, _N, _beta in [(6, 3, 40, 10.0), (9, 4, 100, 3.0), (4, 2, 15, 0.7)]:
+    _obs, _act = _rng.integers(0, _S - 2, _N), _rng.integers(0, _A, _N)   # two states never visited
+    _table = _rng.normal(-50.0, 3.0, (_S, _A))                            # values of the maze's size
+    _v = _table.max(axis=1) - _rng.uniform(0.0, 2.0, _S)
+    _big = _rng.permutation(_N)[: _N // 4]                                # some advantages above log(100) / beta
+    _table[_obs[_big], _act[_big]] = _v[_obs[_big]] + _rng.uniform(5.0, 9.0, _big.size) / _beta
+    _w = expect_array(awr_weights(RecordingQ(_table), _v.copy(), _obs.copy(), _act.copy(), _beta), (_N,),
+                      "awr_weights")
+    record(f"q5_hidden/w{len(_cases)}", _w, rtol=1e-6, atol=1e-10,
+           hint="awr_weights differs from the reference on random advantages (some large): "
+                "w = exp(beta * (Q - V)), then clipped from above at w_max")
+    _pw = _rng.uniform(0.01, 3.0, _N)
+    _pi = expect_policy(awr_policy(_pw.copy(), _obs.copy(), _act.copy(), _S, _A), (_S, _A), "awr_policy")
+    record(f"q5_hidden/pi{len(_cases)}", _pi, rtol=1e-6, atol=1e-10,
+           hint="awr_policy differs from the reference on random weights: sum the weights per (s, a), "
+                "divide by their sum per state, uniform where the log never acts")
+    _cases.append((_obs, _act, _table, _v, _beta, _w, _pw, _pi, _S, _A))
+### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
+for _obs, _act, _table, _v, _beta, _w, _pw, _pi, _S, _A in _cases:
+    expect_close(_w, np.minimum(np.exp(_beta * (_table[_obs, _act] - _v[_obs])), 100.0),
+                 "awr_weights differs from the reference", rtol=1e-6, atol=1e-10)
+    _m = np.zeros((_S, _A))
+    np.add.at(_m, (_obs, _act), _pw)
+    _t = _m.sum(1, keepdims=True)
+    expect_close(_pi, np.where(_t > 0, _m / np.where(_t > 0, _t, 1.0), 1.0 / _A),
+                 "awr_policy differs from the reference", rtol=1e-6, atol=1e-10)
+### END HIDDEN TESTS
+
+# %% [markdown]
 # ## 7. The benchmark
 #
 # Five seeds. Each seed trains every method on a bootstrap resample of the log (whole
 # trajectories, drawn with replacement: for deterministic tabular methods this is the
 # stand-in for the randomness of training a network) and evaluates it for 40 episodes
-# with your `evaluate`; your `normalised_score` scores every episode and your
-# `results_table` summarises (given).
+# with your `evaluate`; CQL runs your `cql_penalty`, IQL your `awr_weights` and
+# `awr_policy`; your `normalised_score` scores every episode and your `results_table`
+# summarises (given).
 
 # %% nbgrader={"grade": false, "grade_id": "benchmark_run", "locked": true, "schema_version": 3, "solution": false, "task": false}
-# Given: the capstone benchmark, with your evaluate, normalised_score and results_table.
-scores = score_mean = score_std = None   # filled by your normalised_score and results_table below
+# Given: the capstone benchmark, with your five functions.
+scores = score_mean = score_std = None   # filled by your functions below
 N_SEEDS, N_EPISODES = 5, 40
 NAMES = list(capstone.METHODS)
 seeds = SEED + np.arange(N_SEEDS)
 returns = np.zeros((len(NAMES), N_SEEDS, N_EPISODES))          # (method, seed, episode)
 for j, seed in enumerate(seeds):
-    trained = capstone.train_all(capstone.bootstrap(data, int(seed)))
+    trained = capstone.train_all(capstone.bootstrap(data, int(seed)), cql_penalty, awr_weights, awr_policy)
     for i, name in enumerate(NAMES):
         returns[i, j] = evaluate(env, TablePolicy(trained[name][0], seed=int(seed)), N_EPISODES,
                                  seed=int(seed) + 1000)
@@ -600,23 +823,25 @@ fig, ax = plt.subplots(figsize=(7.0, 3.4), layout="constrained")
 capstone.plot_scores(ax, NAMES, score_mean, score_std)
 plt.show()
 
-# %% nbgrader={"grade": true, "grade_id": "q4_benchmark", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
-# Visible checks: the lecture's ranking, measured with your three functions.
+# %% nbgrader={"grade": true, "grade_id": "q6_benchmark", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
+# Visible checks: the benchmark, measured with your five functions.
 expect_array(score_mean, (len(NAMES),), "score_mean")
 expect_array(score_std, (len(NAMES),), "score_std")
-record("q4_benchmark/references", [expect_float(r_random, "r_random"), expect_float(r_expert, "r_expert")],
+record("q6_benchmark/references", [expect_float(r_random, "r_random"), expect_float(r_expert, "r_expert")],
        rtol=1e-9, hint="the reference returns differ from the reference run: check evaluate")
-record("q4_benchmark/mean", score_mean, rtol=1e-6, atol=1e-6, hint="the benchmark's mean scores differ from the reference")
-record("q4_benchmark/std", score_std, rtol=1e-6, atol=1e-6, hint="the benchmark's std over seeds differs from the reference")
+record("q6_benchmark/mean", score_mean, rtol=1e-6, atol=1e-6, hint="the benchmark's mean scores differ from the reference")
+record("q6_benchmark/std", score_std, rtol=1e-6, atol=1e-6, hint="the benchmark's std over seeds differs from the reference")
 assert -100.0 <= r_random < r_expert < -24.0, (
     f"the references look wrong (random {r_random:.1f}, expert {r_expert:.1f}): returns lie between -100 (the time "
     "limit) and -24 (the shortest path), and the expert should beat random")
 _score = dict(zip(NAMES, score_mean))
-_bc, _pc = _score["BC"], _score["policy constraint"]
-_cql, _iql = _score["CQL (count pessimism)"], _score["IQL (tabular)"]
+_bc, _pc, _cql, _iql = (_score[n] for n in ("BC", "policy constraint", "CQL", "IQL"))
+assert min(_cql, _iql) > 90.0, (
+    f"CQL ({_cql:.1f}) and IQL ({_iql:.1f}) should both come close to the expert (above 90) on this maze: if only "
+    "CQL is low, check cql_penalty (its sign, the log-sum-exp); if only IQL is, check awr_weights and awr_policy")
 assert _bc < _pc < min(_cql, _iql), (
-    f"the lecture's ranking should hold on the mean over seeds: BC ({_bc:.1f}) < policy constraint ({_pc:.1f}) "
-    f"< CQL ({_cql:.1f}) and IQL ({_iql:.1f})")
+    f"with the leash fixed at 0.5, BC ({_bc:.1f}) < policy constraint ({_pc:.1f}) < CQL ({_cql:.1f}) and IQL "
+    f"({_iql:.1f}) should hold on the mean over seeds")
 assert _bc + 30 < min(_cql, _iql), "BC should score far below CQL and IQL on this stitching maze"
 print("Benchmark: visible checks passed; hidden checks run when your notebook is graded.")
 ### BEGIN HIDDEN TESTS
@@ -632,13 +857,29 @@ def _ref_eval(env, pol, n, seed):
             end = te or tr
     return out
 
+
+def _ref_cql(q, a, alpha):
+    return alpha * (torch.logsumexp(q, 1) - q[torch.arange(len(a)), a]).mean()
+
+
+def _ref_weights(q, v, s, a, beta, w_max=W_MAX):
+    return np.minimum(np.exp(beta * (q[s, a] - v[s])), w_max)
+
+
+def _ref_awr(w, s, a, n_s, n_a):
+    m = np.zeros((n_s, n_a))
+    np.add.at(m, (s, a), w)
+    t = m.sum(1, keepdims=True)
+    return np.where(t > 0, m / np.where(t > 0, t, 1.0), 1.0 / n_a)
+
+
 _env = MazeEnv()
 _lo = _ref_eval(_env, TablePolicy(capstone.random_table(), seed=SEED), N_REFERENCE_EPISODES, SEED).mean()
 _hi = _ref_eval(_env, TablePolicy(capstone.expert_table(), seed=SEED), N_REFERENCE_EPISODES, SEED + 1).mean()
 expect_close([r_random, r_expert], [_lo, _hi], "the reference returns differ from the reference run")
 _R = np.zeros((len(NAMES), N_SEEDS, N_EPISODES))
 for _j, _seed in enumerate(seeds):
-    _trained = capstone.train_all(capstone.bootstrap(data, int(_seed)))
+    _trained = capstone.train_all(capstone.bootstrap(data, int(_seed)), _ref_cql, _ref_weights, _ref_awr)
     for _i, _name in enumerate(NAMES):
         _R[_i, _j] = _ref_eval(_env, TablePolicy(_trained[_name][0], seed=int(_seed)), N_EPISODES, int(_seed) + 1000)
 _per_seed = (100.0 * (_R - _lo) / (_hi - _lo)).mean(axis=2)
@@ -649,35 +890,35 @@ expect_close(score_std, _per_seed.std(axis=1), "the benchmark's std over seeds d
 # %% [markdown]
 # ## 8. Reading the results
 #
-# The ranking is the lecture's: **imitation < policy constraint < conservative /
-# in-sample**, and it comes from stitching.
+# Which of the lecture's orderings did your table reproduce, and which hold only for a
+# setting? Read the numbers off the table above (they depend on the term's log); what
+# follows holds for every term's log.
 #
-# - **BC** follows the majority of the log. At J the log mostly turns towards the dead
-#   end D (the first piece, S → D, is the most common), and near D the log goes both
-#   ways, so BC ends up shuttling around D until the time limit. It scores about as well
-#   as the random policy: nothing in imitation can prefer the rarer turn towards G.
-# - **Naive FQI** never even leaves the start area: its untouched, optimistic zeros make
-#   it push into walls that the log never tried, convinced it is about to arrive. The
-#   cell below compares what each value method *believes* the start is worth with what
-#   its episodes are actually worth.
-# - **The policy constraint** does stitch, but only partly: with half of its probability
-#   still on the logged frequencies, it takes the wrong turn at J and the backward steps
-#   of the G → S piece often enough to lose time. How far it gets depends on the leash
-#   (the sweep below).
-# - **CQL and IQL** stitch S → J → G and come close to the expert, from a log in which
-#   no trajectory did it.
+# - **Imitation cannot stitch.** BC follows the majority of the log. At J the log mostly
+#   turns towards the dead end D (the first piece, S → D, is the most common), and near D
+#   the log goes both ways, so BC ends up shuttling around D until the time limit. It
+#   scores about as well as the random policy: nothing in imitation can prefer the rarer
+#   turn towards G.
+# - **Naive FQI never even leaves the start area**: its untouched, optimistic zeros make
+#   it push into walls that the log never tried, convinced it is about to arrive.
+# - **CQL and IQL stitch** S → J → G and come close to the expert, from a log in which
+#   no trajectory did it. CQL starts from the very same optimistic zeros as naive FQI and
+#   keeps the same max over every action in its target: the regulariser alone makes the
+#   difference.
+# - **CQL versus IQL: a tie.** Both reach the expert's level, within a few points of
+#   each other; this small maze has no room to separate them.
+# - **The policy constraint lands in between, because of its leash.** With half of its
+#   probability still on the logged frequencies, it takes the wrong turn at J and the
+#   backward steps of the G → S piece often enough to lose time. That it lands *between*
+#   imitation and the value methods is a property of $\varepsilon = 0.5$, not of policy
+#   constraints: the sweep below shows it.
 #
-# The published numbers tell the same story at scale. In the IQL paper's D4RL AntMaze
-# table (Kostrikov, Nair and Levine, 2021), BC scores near zero on every medium and large
-# maze, where the logs must be stitched, and only does respectably on the small U-maze;
-# a policy-constraint method such as TD3+BC barely gets off the ground on the larger
-# mazes; CQL and IQL score far higher, with IQL ahead. Summed over the six AntMaze
-# datasets the ranking is BC < policy constraint < CQL < IQL: imitation far below the
-# conservative and in-sample methods, as here.
+# The cell below compares what each value method *believes* the start is worth with what
+# its episodes are actually worth.
 
 # %% nbgrader={"grade": false, "grade_id": "beliefs", "locked": true, "schema_version": 3, "solution": false, "task": false}
 # Given: what each value method believes the start is worth, and what it gets (full log).
-trained_full = capstone.train_all(data)
+trained_full = capstone.train_all(data, cql_penalty, awr_weights, awr_policy)
 gamma = capstone.GAMMA
 print("method                   believes Q(S, its action)   its episodes are worth (discounted)")
 for name in NAMES:
@@ -692,30 +933,63 @@ for name in NAMES:
 # %% [markdown]
 # Naive FQI believes the start is worth almost nothing lost (it is "about to arrive")
 # while its episodes are worth close to the worst there is: chapter 2's overestimation,
-# on a maze. The conservative method believes *less* than it gets: its Q is a lower
-# bound, pessimism by construction (chapter 5). IQL's upper expectile sits between the
-# average and the best of the logged actions' values, so it too slightly under-promises.
+# on a maze. CQL believes *less* than it gets: the regulariser keeps its Q below the
+# value of its own policy, pessimism by construction (chapter 5). IQL's upper expectile
+# sits between the average and the best of the logged actions' values, so it too
+# under-promises.
 #
-# **The leash, swept** (given). $\varepsilon = 0$ is the logged action frequencies
-# themselves (stochastic imitation), $\varepsilon = 1$ the greedy in-sample policy. In
-# this small table the support is known exactly, so even the loosest leash is safe here;
-# with a function approximator and an estimated $\pi_\beta$, loosening it lets OOD
-# actions back in (chapter 4), which is why real constraint methods keep it moderate,
-# and land between imitation and the conservative or in-sample methods.
+# **The knobs, swept** (given). Each sweep trains on the bootstrap resamples of the
+# first 3 seeds and keeps every other setting as in the benchmark.
+#
+# *The leash.* $\varepsilon = 0$ is the logged action frequencies themselves
+# (stochastic imitation), $\varepsilon = 1$ the greedy in-sample policy. In this small
+# table the support is known exactly, so even the loosest leash is safe here, and at
+# $\varepsilon = 1$ the constraint scores as well as CQL and IQL: "policy constraint <
+# conservative / in-sample" holds for a moderate leash, not for every leash. With a
+# function approximator and an estimated $\pi_\beta$, loosening it lets OOD actions back
+# in (chapter 4), which is why real constraint methods keep it moderate.
+#
+# *CQL's strength.* $\alpha = 0$ is naive FQI. A small $\alpha$ is enough to push the
+# fantasies below the data; a large one makes CQL **over-conservative**: the regulariser
+# then dominates the Bellman error, every logged action is valued by how often the log
+# took it as much as by where it leads, and CQL takes the log's favourite turn at J,
+# towards D, like BC.
 
 # %% nbgrader={"grade": false, "grade_id": "leash_sweep", "locked": true, "schema_version": 3, "solution": false, "task": false}
-# Given: the policy constraint's score as the leash loosens (3 seeds, your functions).
-print("  eps   normalised score (mean ± std over 3 seeds)")
-for eps in (0.0, 0.25, 0.5, 0.75, 1.0):
+# Given: the policy constraint's score as the leash loosens, and CQL's as alpha grows (3 seeds, your functions).
+def sweep_score(train):
+    """Mean and std over the first 3 seeds of the score of train(bootstrap resample) -> policy table."""
     per_episode = np.zeros((1, 3, N_EPISODES))
     for j, seed in enumerate(seeds[:3]):
-        policy, _ = capstone.leashed_policy(capstone.LogTables.from_log(capstone.bootstrap(data, int(seed))), eps)
+        policy = train(capstone.bootstrap(data, int(seed)))
         per_episode[0, j] = normalised_score(evaluate(env, TablePolicy(policy, seed=int(seed)), N_EPISODES,
                                                       seed=int(seed) + 1000), r_random, r_expert)
     m, s = results_table(per_episode)
-    print(f"  {eps:4.2f}  {m[0]:6.1f} ± {s[0]:4.1f}")
+    return m[0], s[0]
+
+
+LEASHES, ALPHAS = (0.0, 0.25, 0.5, 0.75, 1.0), (0.0, 0.1, 1.0, 10.0)
+leash_scores = [sweep_score(lambda d: capstone.leashed_policy(capstone.LogTables.from_log(d), eps)[0])
+                for eps in LEASHES]
+alpha_scores = [sweep_score(lambda d: capstone.cql_q(d, cql_penalty, alpha)[0]) for alpha in ALPHAS]
+print("policy constraint            CQL")
+print("  eps   score (3 seeds)      alpha   score (3 seeds)")
+for k in range(len(LEASHES)):
+    right = f"   {ALPHAS[k]:5.1f}  {alpha_scores[k][0]:6.1f} ± {alpha_scores[k][1]:4.1f}" if k < len(ALPHAS) else ""
+    print(f"  {LEASHES[k]:4.2f}  {leash_scores[k][0]:6.1f} ± {leash_scores[k][1]:4.1f}" + right)
 
 # %% [markdown]
+# **Against the published numbers.** CORL's reimplementations (Tarasov et al., 2022),
+# averaged over the six D4RL AntMaze tasks, give BC 17.2 < CQL 50.7 < IQL 57.2: imitation
+# far below the conservative and in-sample methods, with IQL a little ahead of CQL. Our
+# maze agrees on the robust part (imitation cannot stitch, conservative and in-sample
+# value learning can) and does not reproduce the fine one: CQL and IQL tie here, and
+# where the policy constraint lands depends on a leash we fixed in advance. In the IQL
+# paper's AntMaze table (Kostrikov, Nair and Levine, 2021) a policy-constraint method
+# such as TD3+BC, run with the one leash its authors used for every D4RL task, barely
+# gets off the ground on the larger mazes: the lecture's "too tight and you have
+# re-invented imitation", at scale.
+#
 # ### Demo: watch them drive
 #
 # Pick a method and step through its episodes in the maze (trained on the whole log).
@@ -749,9 +1023,9 @@ capstone.drive_demo(trained_full, evaluate,
 # the cell below (their order changes from term to term). Set `answer_frontier` to the
 # letter of your answer.
 
-# %% nbgrader={"grade": false, "grade_id": "q5_options", "locked": true, "schema_version": 3, "solution": false, "task": false}
+# %% nbgrader={"grade": false, "grade_id": "q7_options", "locked": true, "schema_version": 3, "solution": false, "task": false}
 # Given: the question's options.
-Q5 = Choices("ch09-q5", {
+Q7 = Choices("ch09-q5", {
     "calibrated": ("Cal-QL keeps CQL's pessimism but never lets a Q-value fall below a reference policy's value, so "
           "the pre-trained values are calibrated and online fine-tuning improves at once; DR3 counters the "
           "implicit regularization that blows up feature norms, so CQL can train large models."),
@@ -762,21 +1036,21 @@ Q5 = Choices("ch09-q5", {
     "stronger_pushdown": ("Both fix over-optimism: CQL's values are still too high after pre-training, so Cal-QL and DR3 "
           "each add a stronger push-down on out-of-distribution actions."),
 })
-Q5.show()
+Q7.show()
 
-# %% nbgrader={"grade": false, "grade_id": "q5_answer", "locked": false, "schema_version": 3, "solution": true, "task": false}
+# %% nbgrader={"grade": false, "grade_id": "q7_answer", "locked": false, "schema_version": 3, "solution": true, "task": false}
 answer_frontier = None   # a letter shown above, e.g. "A"
 ### BEGIN SOLUTION
-answer_frontier = Q5.letter("calibrated")
+answer_frontier = Q7.letter("calibrated")
 ### END SOLUTION
 
-# %% nbgrader={"grade": true, "grade_id": "q5_check", "locked": true, "points": 1, "schema_version": 3, "solution": false, "task": false}
-record("q5", expect_choice(answer_frontier, Q5.letters, "answer_frontier"),
+# %% nbgrader={"grade": true, "grade_id": "q7_check", "locked": true, "points": 1, "schema_version": 3, "solution": false, "task": false}
+record("q7", expect_choice(answer_frontier, Q7.letters, "answer_frontier"),
        hint="not quite: reread which way CQL's values are mis-scaled after pre-training, and what DR3 corrects")
 print("Question: your answer is recorded; it is checked when your notebook is graded.")
 ### BEGIN HIDDEN TESTS
 ### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
-assert answer_frontier == Q5.letter("calibrated"), (
+assert answer_frontier == Q7.letter("calibrated"), (
     "not quite: CQL's values are too low (mis-scaled) when fine-tuning starts; Cal-QL bounds them below by a "
     "reference policy's value, and DR3 corrects the implicit regularization that blows up feature norms")
 ### END HIDDEN TESTS
@@ -790,10 +1064,12 @@ assert answer_frontier == Q5.letter("calibrated"), (
 # - Report offline RL results the D4RL way: normalised against a random and an expert
 #   reference ($0$ and $100$), from reproducible rollouts that stop where the
 #   environment says, as a mean $\pm$ std over training seeds.
-# - On a maze whose log never goes from start to goal, imitation cannot stitch, a
-#   leashed policy stitches partly, and conservative or in-sample value learning
-#   stitches the pieces into a path better than anything in the log: imitation <
-#   policy constraint < conservative / in-sample, as in D4RL's AntMaze.
+# - On a maze whose log never goes from start to goal, imitation cannot stitch, and
+#   conservative (CQL's regulariser) or in-sample (IQL's expectile and AWR) value learning
+#   stitches the pieces into a path better than anything in the log, as in D4RL's
+#   AntMaze. Where a policy constraint lands depends on its leash, and CQL turns into
+#   imitation when its alpha is too large: fix each knob by a rule before looking at the
+#   results, and report the sweep.
 # - "The values of actions that are too different from those in the data are unlikely
 #   to be estimated accurately." Taken seriously, that one sentence from the IQL paper
 #   generates every algorithm in this lecture.
