@@ -906,7 +906,10 @@ expect_close(score_std, _per_seed.std(axis=1), "the benchmark's std over seeds d
 #   keeps the same max over every action in its target: the regulariser alone makes the
 #   difference.
 # - **CQL versus IQL: a tie.** Both reach the expert's level, within a few points of
-#   each other; this small maze has no room to separate them.
+#   each other; this small maze has no room to separate them. (Over other terms' logs we
+#   measured that CQL at $\alpha = 1$ can lose a whole seed on a resample where the turn
+#   towards G at J is rare, while IQL does not: CQL sits closer to the cliff of its knob,
+#   the sweep below.)
 # - **The policy constraint lands in between, because of its leash.** With half of its
 #   probability still on the logged frequencies, it takes the wrong turn at J and the
 #   backward steps of the G → S piece often enough to lose time. That it lands *between*
