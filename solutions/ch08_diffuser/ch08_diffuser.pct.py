@@ -135,7 +135,7 @@ def q_sample(x0, t, alpha_bar, noise):
     t:         int in 0 ... T-1, the diffusion step
     alpha_bar: (T,) float, alpha_bar[t] = prod_{s <= t} (1 - beta_s)
     noise:     (H, D) float, standard normal draws epsilon
-    returns:   (H, D) float, x_t = sqrt(alpha_bar[t]) x0 + sqrt(1 - alpha_bar[t]) noise
+    returns:   (H, D) float, the noisy trajectory x_t made from x0 with these draws
     """
     ### BEGIN SOLUTION
     signal = np.sqrt(alpha_bar[t])                             # a variance fraction: take its root
@@ -432,7 +432,8 @@ def guided_step(x_t, t, eps_model, betas, alpha_bar, z, return_grad, scale):
     x_t, t, eps_model, betas, alpha_bar, z: as in reverse_step
     return_grad: (x (H, D)) -> (H, D) float, the gradient of J at x
     scale:       float s >= 0, the guide scale
-    returns:     (H, D) float, mu_t + s sigma_t^2 grad J(mu_t) + sigma_t z
+    returns:     (H, D) float, x_{t-1}: the reverse step's draw (with this z) after the
+                 guide has moved its mean uphill on J; scale 0 is reverse_step itself
     """
     ### BEGIN SOLUTION
     mean = reverse_step(x_t, t, eps_model, betas, alpha_bar, np.zeros(np.shape(x_t)))   # z = 0: mu_t
