@@ -83,10 +83,31 @@ MUTANTS = [
      "answer_greedy_kl = float(-np.log(pi_beta[0].max()))"),
 ]
 
+_Q_CAST = "q, allowed = np.asarray(q, dtype=float), np.asarray(allowed, dtype=bool)"
+_RETURN8 = 'return np.asarray(batch["rewards"], dtype=float) + gamma * np.where(done, 0.0, best_next)'
+
+# Correct answers written differently: they score full marks (student id, TODO, cell, old, new).
+HONEST = [
+    # float32 is precision enough for which actions the target's max may use (q8's and q9's
+    # tolerances are set to what float32 gives)
+    ("ok_q8_float32_q_table", "q8", "q8_constrained_target", _Q_CAST,
+     "q, allowed = np.asarray(q, dtype=np.float32), np.asarray(allowed, dtype=bool)"),
+    ("ok_q8_all_float32", "q8", "q8_constrained_target", (_Q_CAST, _RETURN8),
+     ("q, allowed = np.asarray(q, dtype=np.float32), np.asarray(allowed, dtype=bool)",
+      'return (np.asarray(batch["rewards"], dtype=np.float32)\n'
+      '            + np.float32(gamma) * np.where(done, np.float32(0.0), best_next)).astype(np.float32)')),
+]
+
 
 @pytest.fixture(scope="module")
 def graded(tmp_path_factory):
-    return grade_mutants(LAB, MUTANTS, tmp_path_factory)
+    return grade_mutants(LAB, MUTANTS + HONEST, tmp_path_factory)
+
+
+@pytest.mark.parametrize("student", [h[0] for h in HONEST])
+def test_a_correct_answer_written_differently_scores_full_marks(graded, student):
+    row = graded[student]
+    assert row["status"] == "graded" and float(row["total"]) == float(row["max"]), row
 
 
 def test_every_graded_cell_is_a_column(graded):

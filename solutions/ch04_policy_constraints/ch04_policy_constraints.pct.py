@@ -863,7 +863,9 @@ for _S, _A, _N in [(6, 5, 40), (9, 4, 60), (4, 7, 25)]:
     _copy = {k: v.copy() for k, v in _batch.items()}
     _out = expect_array(constrained_target(_copy, _q.copy(), _allowed.copy(), _gamma), (_N,), "constrained_target")
     assert all(np.array_equal(_copy[k], _batch[k]) for k in _batch), "constrained_target must not modify the batch"
-    record(f"q8_hidden/case{len(_cases)}", _out, rtol=1e-9, atol=1e-12,
+    # float32 precision is enough for what TODO 5 teaches (which actions the max may use): a Q table
+    # cast to float32 is off by up to ~3e-7 from the float64 reference (measured over 300 seeds)
+    record(f"q8_hidden/case{len(_cases)}", _out, rtol=1e-6, atol=1e-6,
            hint="constrained_target differs from the reference on a random batch (with negative Q values, "
                 "terminals and states whose allowed actions differ): the max over the actions allowed at each "
                 "transition's next state, discounted, added to its reward, nothing bootstrapped at a terminal")
@@ -875,7 +877,7 @@ for _batch, _q, _allowed, _gamma, _out in _cases:
         _row = _batch["next_observations"][_k]
         _best = max(_q[_row, a] for a in range(_q.shape[1]) if _allowed[_row, a])
         _want.append(_batch["rewards"][_k] + (0.0 if _batch["terminals"][_k] else _gamma * _best))
-    expect_close(_out, _want, "constrained_target differs from the reference", rtol=1e-9, atol=1e-12)
+    expect_close(_out, _want, "constrained_target differs from the reference", rtol=1e-6, atol=1e-6)
 ### END HIDDEN TESTS
 
 # %% [markdown]
@@ -904,7 +906,9 @@ naive_true = constraints.mdp_true_values(mdp, naive_policy)[0]
 constrained_true = constraints.mdp_true_values(mdp, constrained_policy)[0]
 print(f"from cell 0: naive promises {naive_q[-1][0].max():.2f}, its greedy policy earns {naive_true:.2f}; "
       f"constrained promises {constrained_q[-1][0, constrained_policy[0]]:.2f} and earns {constrained_true:.2f}")
-record("q9_spiral/curves", [naive_curve, constrained_curve], rtol=1e-6, atol=1e-9,
+# rtol 1e-5: a constrained_target computed in float32 drifts by up to ~1.5e-6 (relative) over the
+# 40 iterations of the growing naive curve (measured over 31 terms)
+record("q9_spiral/curves", [naive_curve, constrained_curve], rtol=1e-5, atol=1e-9,
        hint="the naive or the constrained backup's values differ from the reference: check constrained_target")
 assert naive_curve[-1] > v_bound and np.all(np.diff(naive_curve[2:]) > 0), (
     "the naive backup should spiral: above r_max / (1 - gamma) at the end and growing at every iteration")
@@ -929,9 +933,9 @@ def _ref_fqi(allowed):
         _curve.append(np.max(_q[_cnt > 0]))
     return np.array(_curve)
 
-expect_close(naive_curve, _ref_fqi(everything), "the naive backup's values differ from the reference", rtol=1e-6)
+expect_close(naive_curve, _ref_fqi(everything), "the naive backup's values differ from the reference", rtol=1e-5)
 expect_close(constrained_curve, _ref_fqi(in_support), "the constrained backup's values differ from the reference",
-             rtol=1e-6)
+             rtol=1e-5)
 ### END HIDDEN TESTS
 
 # %% [markdown]
@@ -956,11 +960,12 @@ expect_close(constrained_curve, _ref_fqi(in_support), "the constrained backup's 
 # and acted only 40 times: a step off the hump is an action logged a handful of times or never, where $\hat Q$
 # leans on the approximator's optimism, and past the hump the true value falls off a cliff.
 #
-# A rule stated before any result: let the leash follow the data. A deterministic choice of $a$
-# costs $\mathrm{KL} = -\log\pi_\beta(a|s)$ (Question 2's fact), and the log holds about
-# $n(s)\,\pi_\beta(a|s)$ examples of it. So the leash $\epsilon(s) = \log\big(n(s)/m\big)$ (0 if
-# negative) lets the policy commit to exactly the actions logged about $m$ times or more; we take
-# $m = 20$. It needs only the counts, not the true values. The given cell compares it with every
+# A rule stated before any result: let the leash follow the data. A state logged $n(s)$ times
+# holds about $n(s)\,\pi_\beta(a|s)$ examples of action $a$, so the more often a state was
+# logged, the rarer the actions its log has tried often enough to trust, and the longer its leash
+# may be. The rule: $\epsilon(s) = \log\big(n(s)/m\big)$ (0 if negative), with $m = 20$ (why
+# this form, and what $m$ counts, is left for after Question 2). It needs only the counts, not the
+# true values. The given cell compares it with every
 # global $\epsilon$ of the sweep, each state's own best $\epsilon$ (which only a toy can know),
 # and imitation, all with your `leash_policy`.
 
@@ -1080,7 +1085,10 @@ expect_close(answer_greedy_kl, -np.log(pi_beta[0, np.argmax(q_hat[0])]),
 #   allowed at the **next** state. The naive max bootstraps the approximator's guesses and
 #   spirals past $r_{\max}/(1-\gamma)$; the constrained one stays under it.
 # - One global $\epsilon$ is crude: broad, well-logged states want a long leash, thin ones a
-#   short one, and a leash set from the local counts beats the best single $\epsilon$.
+#   short one, and a leash set from the local counts beats the best single $\epsilon$. Section
+#   9's rule is Question 2's fact at work: committing to $a$ costs $-\log\pi_\beta(a|s)$ and the
+#   log holds about $n(s)\,\pi_\beta(a|s)$ examples of it, so $\epsilon(s) = \log\big(n(s)/m\big)$
+#   lets the policy commit to exactly the actions logged about $m$ times or more.
 # - Too tight is imitation; too loose lets the OOD actions, and their overestimated values,
 #   back in; the sweet spot is in between, and the Q estimate cannot find it for you. The
 #   value model itself stays as over-optimistic off-support as ever: the next chapter
