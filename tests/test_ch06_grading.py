@@ -76,10 +76,31 @@ MUTANTS = [
      "bootstrap[live] = [np.max(q[s2]) for s2 in np.asarray(next_observations, dtype=int)[live]]"),
 ]
 
+# Correct answers written differently from the reference: full marks. The RecordingQ's shape
+# is no read of its values: np.zeros_like(q), np.shape(q), np.full_like(q, 0) work and count
+# nothing (TODO 3's instrument cell included); a bootstrap that reads the placeholder next
+# pair of a terminal transition and then discards it is right too (TODO 5 has no instrument).
+_Q10_NEW = "    q_new = np.zeros(q.shape)\n"
+HONEST = [
+    ("ok_q10_zeros_like", "q10", "q10_td_expectile", _Q10_NEW, "    q_new = np.zeros_like(q)\n"),
+    ("ok_q10_np_shape_full_like", "q10", "q10_td_expectile", _Q10_NEW,
+     "    n_states, n_actions = np.shape(q)\n    q_new = np.full_like(q, 0.0)\n"),
+    ("ok_q10_where_bootstrap", "q10", "q10_td_expectile", _TD_BOOT,
+     "bootstrap = np.where(live, q[np.asarray(next_observations, dtype=int), "
+     "np.asarray(next_actions, dtype=int)], 0.0)"),
+    ("ok_q3_zeros_like", "q3", "q3_iql_update",
+     ("n_states, n_actions = q.shape", "sums, visits = np.zeros((n_states, n_actions)), np.zeros((n_states, n_actions))"),
+     ("n_states, n_actions = np.shape(q)", "sums, visits = np.zeros_like(q), np.zeros_like(q)")),
+    ("ok_q4_shape_and_scalar_reads", "q4", "q4_awr",
+     "    advantage = q[obs, np.asarray(actions, dtype=int)] - np.asarray(v, dtype=float)[obs]   # (N,)\n",
+     "    assert np.shape(q)[0] == len(v)\n"
+     "    advantage = np.array([q[s, a] for s, a in zip(obs, actions)]) - np.asarray(v, dtype=float)[obs]\n"),
+]
+
 
 @pytest.fixture(scope="module")
 def graded(tmp_path_factory):
-    return grade_mutants(LAB, MUTANTS, tmp_path_factory)
+    return grade_mutants(LAB, MUTANTS + HONEST, tmp_path_factory)
 
 
 def test_every_graded_cell_is_a_column(graded):
@@ -109,6 +130,12 @@ def test_a_missing_notebook_is_reported_not_zeroed_silently(graded):
 def test_a_plausible_mistake_loses_its_todo_and_nothing_independent(graded, student, todo):
     assert graded[student]["status"] == "graded", graded[student]
     assert_loses_its_todo_only(graded, student, todo, DOWNSTREAM)
+
+
+@pytest.mark.parametrize("student", [h[0] for h in HONEST])
+def test_a_correct_answer_written_differently_scores_full_marks(graded, student):
+    row = graded[student]
+    assert row["status"] == "graded" and float(row["total"]) == float(row["max"]), row
 
 
 @pytest.mark.parametrize("student", ["q1_tau_swapped", "q1_pinball_not_squared", "q8_wrong_letter",

@@ -191,6 +191,24 @@ def test_recording_q_records_every_kind_of_index_and_refuses_a_full_read():
     assert q.shape == (4, 3) and len(q) == 4 and "lookups" in repr(q)
 
 
+def test_recording_q_shape_is_no_read_and_numpy_reads_are_refused():
+    """The shape is no value: q.shape, np.shape(q) and a table shaped like q (zeros_like,
+    ones_like, full_like, empty_like) read nothing; any numpy function of the values is refused."""
+    q = iql.RecordingQ(np.arange(12.0).reshape(4, 3))
+    np.testing.assert_array_equal(np.zeros_like(q), np.zeros((4, 3)))
+    np.testing.assert_array_equal(np.full_like(q, 2.0), np.full((4, 3), 2.0))
+    assert np.ones_like(q).sum() == 12 and np.empty_like(q).shape == (4, 3)
+    assert np.zeros_like(q, dtype=int).dtype == int and np.zeros_like(q).dtype == float
+    assert np.shape(q) == (4, 3) and np.ndim(q) == 2 == q.ndim and np.size(q) == 12 == q.size
+    assert q.dtype == float and np.zeros(q.shape, dtype=q.dtype).shape == (4, 3)
+    assert q.lookups == 0 and not q.touched.any()
+    for read in (np.copy, np.mean, np.sum, lambda t: np.max(t, axis=1), lambda t: np.where(True, t, 0.0),
+                 lambda t: np.full_like(np.zeros(3), t), np.array, lambda t: np.maximum(t, 0.0)):
+        with pytest.raises(TypeError, match="read every pair"):
+            read(q)
+    assert q.lookups == 0 and not q.touched.any()
+
+
 # --- the dock grid -----------------------------------------------------------------------
 
 def test_grid_iql_stitches_where_cloning_goes_to_the_dock(ref):

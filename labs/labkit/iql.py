@@ -29,13 +29,23 @@ TAU, BETA, W_MAX = 0.9, 10.0, 100.0
 
 # --- A Q table that records every lookup ----------------------------------------------
 
+_REFUSAL = ("q is a RecordingQ: read its values by indexing, q[states, actions] (it records which "
+            "pairs you read); {what} would read every pair. Its shape reads nothing: q.shape, "
+            "np.shape(q), np.zeros_like(q)")
+# numpy functions whose result depends on the shape and dtype of their first argument only
+_SHAPE_ONLY = frozenset((np.shape, np.ndim, np.size, np.zeros_like, np.ones_like, np.empty_like,
+                         np.full_like))
+
+
 class RecordingQ:
     """A read-only (S, A) Q table that remembers every (s, a) pair it is asked about.
 
     Read it by indexing, exactly like a numpy array: ``q[s, a]``, ``q[states, actions]``,
     ``q[s]`` (a whole row: every action at s), ``q[:, a]``. Each lookup marks the pairs it
     touched in ``touched`` and adds their number to ``lookups``. Converting the whole table
-    (``np.asarray(q)``, ``np.max(q, axis=1)``) is refused: it would read every pair.
+    (``np.asarray(q)``, ``np.max(q, axis=1)``) is refused: it would read every pair. Its
+    shape is no value and reads nothing: ``q.shape``, ``len(q)``, ``np.shape(q)``, and a new
+    table shaped like it, ``np.zeros_like(q)`` (``ones_like``, ``full_like``, ``empty_like``).
     """
 
     def __init__(self, table):
@@ -51,6 +61,18 @@ class RecordingQ:
     def shape(self) -> tuple[int, int]:
         return self._table.shape
 
+    @property
+    def ndim(self) -> int:
+        return 2
+
+    @property
+    def size(self) -> int:
+        return int(self._table.size)
+
+    @property
+    def dtype(self):
+        return self._table.dtype
+
     def __len__(self) -> int:
         return self._table.shape[0]
 
@@ -61,8 +83,16 @@ class RecordingQ:
         return self._table[key]
 
     def __array__(self, *args, **kwargs):
-        raise TypeError("q is a RecordingQ: read it by indexing, q[states, actions] (it records "
-                        "which pairs you read); converting it to an array would read every pair")
+        raise TypeError(_REFUSAL.format(what="converting it to an array"))
+
+    def __array_function__(self, func, types, args, kwargs):
+        """numpy functions on q: those that use only its shape (np.shape, np.zeros_like, ...)
+        get a stand-in of the same shape and dtype and read nothing; any other reads values
+        and is refused, like np.asarray(q)."""
+        others = [a for a in (*args[1:], *kwargs.values()) if isinstance(a, RecordingQ)]
+        if func in _SHAPE_ONLY and args and args[0] is self and not others:
+            return func(np.zeros(self._table.shape, dtype=self._table.dtype), *args[1:], **kwargs)
+        raise TypeError(_REFUSAL.format(what=f"passing it to np.{getattr(func, '__name__', 'function')}"))
 
     def outside(self, logged) -> int:
         """How many distinct (s, a) pairs were read that ``logged`` (S, A) bool does not hold."""
