@@ -75,6 +75,13 @@ MUTANTS = [
      "    if np.any(pi_beta_hat == 0):\n"
      "        return float(np.inf)\n"
      "    return float(np.sum(pi[used] * np.log(pi[used] / pi_beta_hat[used])))"),
+    # a probability that is small but positive is not zero: a sliver of the policy on a bin the
+    # log never tried still makes the KL infinite
+    ("q3_kl_small_mass_is_zero", "q3", "q3_shift", _KL_BODY,
+     "    used = pi > 1e-3\n"
+     "    if np.any(pi_beta_hat[used] == 0):\n"
+     "        return float(np.inf)\n"
+     "    return float(np.sum(pi[used] * np.log(pi[used] / pi_beta_hat[used])))"),
     ("q3_kl_reversed", "q3", "q3_shift", _KL_BODY,
      "    seen = pi_beta_hat > 0\n"
      "    return float(np.sum(pi_beta_hat[seen] * np.log(pi_beta_hat[seen] / pi[seen])))"),

@@ -38,6 +38,9 @@ MUTANTS = [
     # derivations of the gradient that lose the factor 2 of one of L's two terms
     ("q1_ridge_doubled", "q1", "q1_fit_value_model", _GRAM, "phi.T @ phi + 2 * ridge * np.eye(phi.shape[1])"),
     ("q1_ridge_halved", "q1", "q1_fit_value_model", _GRAM, "phi.T @ phi + ridge / 2 * np.eye(phi.shape[1])"),
+    # a penalty that is right at lambda = 1 only: the visible check's lambda = 2 sees it too
+    ("q1_ridge_squared", "q1", "q1_fit_value_model", _GRAM, "phi.T @ phi + ridge ** 2 * np.eye(phi.shape[1])"),
+    ("q1_ridge_sqrt", "q1", "q1_fit_value_model", _GRAM, "phi.T @ phi + np.sqrt(ridge) * np.eye(phi.shape[1])"),
     ("q1_ridge_sign", "q1", "q1_fit_value_model", _GRAM, "phi.T @ phi - ridge * np.eye(phi.shape[1])"),
     ("q1_first_weight_not_penalised", "q1", "q1_fit_value_model", _GRAM,
      "phi.T @ phi + ridge * np.diag(np.r_[0.0, np.ones(phi.shape[1] - 1)])"),
@@ -129,6 +132,13 @@ def test_the_assertion_cell_catches_a_showcase_scored_with_the_model(graded):
     for student in ("q5_greedy_valued_by_model", "q5_constrained_valued_by_model", "q5_estimates_from_truth",
                     "q1_ips_target", "q3_support_pooled_over_contexts", "q3_logged_frequency"):
         assert cells(graded[student])["q6_assertion"] == 0, (student, cells(graded[student]))
+
+
+def test_the_visible_check_sees_a_penalty_right_only_at_ridge_1(graded):
+    """lambda ** 2 and sqrt(lambda) agree with lambda at 1: the visible check's ridge 2 catches them."""
+    for student in ("q1_ridge_squared", "q1_ridge_sqrt"):
+        got = cells(graded[student])
+        assert got["q1_visible"] == 0 and got["q1_hidden"] == 0, (student, got)
 
 
 def test_hidden_checks_catch_what_visible_checks_miss(graded):

@@ -352,8 +352,9 @@ plt.show()
 # - For the KL (natural log), decide what each kind of zero bin contributes. Two guides
 #   that agree: the limit of a term $p \log(p / q)$ as $p \to 0$ (with $q$ fixed, or
 #   $q = 0$ too), and as $q \to 0$ with $p > 0$; and what the number should tell you
-#   about a policy that acts where the log never did. Check your decision on the toy
-#   cases below (work them out by hand first).
+#   about a policy that acts where the log never did. The checks below set each kind
+#   of zero bin beside a nearby case without that zero; work the toy cases out by hand
+#   first.
 
 # %% nbgrader={"grade": false, "grade_id": "q3_shift", "locked": false, "schema_version": 3, "solution": true, "task": false}
 def ood_mass(pi, actions, bin_edges, threshold):
@@ -389,27 +390,72 @@ def kl_to_behavior(pi, actions, bin_edges):
 # %% nbgrader={"grade": true, "grade_id": "q3_visible", "locked": true, "points": 1, "schema_version": 3, "solution": false, "task": false}
 # Visible checks for TODO 3 on the toy log (estimated pi_beta = 0.4, 0.4, 0.2, 0; threshold 0.3,
 # so only the first two bins are in support).
-for _name, _pi, _want_ood, _want_kl in [
-        ("stays_in", [0.5, 0.5, 0.0, 0.0], 0.0, np.log(1.25)),   # 2 x 0.5 log(0.5 / 0.4)
-        ("clones", [0.4, 0.4, 0.2, 0.0], 0.2, 0.0),              # pi = estimated pi_beta
-        ("rare_bin", [0.0, 0.0, 1.0, 0.0], 1.0, np.log(5.0)),    # OOD by the threshold, but logged once
-        ("never_logged", [0.0, 0.0, 0.5, 0.5], 1.0, np.inf)]:    # half its mass where pi_beta = 0
+for _name, _pi, _want_ood in [("stays_in", [0.5, 0.5, 0.0, 0.0], 0.0), ("clones", [0.4, 0.4, 0.2, 0.0], 0.2),
+                              ("rare_bin", [0.0, 0.0, 1.0, 0.0], 1.0), ("never_logged", [0.0, 0.0, 0.5, 0.5], 1.0)]:
     _ood = expect_float(ood_mass(np.array(_pi), toy_actions, toy_edges, 0.3), "ood_mass")
     record(f"q3_visible/ood_{_name}", _ood)
     expect_close(_ood, _want_ood, f"ood_mass of pi = {_pi} should be {_want_ood}: add up the policy's "
                  "probabilities on the bins that are not in support")
-    _kl = kl_to_behavior(np.array(_pi), toy_actions, toy_edges)
-    assert _kl is not None and not np.isnan(_kl), (
-        f"kl_to_behavior of pi = {_pi} is {_kl}: a bin with pi = 0 contributes 0 (0 log 0 = 0)")
-    record(f"q3_visible/kl_{_name}_is_inf", bool(np.isinf(_kl)))
-    if np.isinf(_want_kl):
-        assert _kl == np.inf, (f"kl_to_behavior of pi = {_pi} should be inf: the policy uses a bin "
-                               f"the log never tried, got {_kl}")
-    else:
-        _kl = expect_float(_kl, "kl_to_behavior")
-        record(f"q3_visible/kl_{_name}", _kl)
-        expect_close(_kl, _want_kl, f"kl_to_behavior of pi = {_pi} should be {_want_kl:.4f}: "
-                     "sum pi log(pi / pi_beta) over the bins the policy uses")
+
+
+def _kl_of(pi, actions, edges, what):
+    kl = kl_to_behavior(np.array(pi), actions, edges)
+    assert kl is not None and not np.isnan(kl), (
+        f"kl_to_behavior of pi = {pi} {what} is {kl}, and it should never be nan (see its docstring): "
+        "decide what each kind of zero bin contributes (the limits in the TODO's hints)")
+    return kl
+
+
+# KL with no zero bins: the toy log cut to its first three bins (pi_beta = 0.4, 0.4, 0.2), so the
+# formula is defined term by term.
+_edges3, _on3 = toy_edges[:4], "on the toy log cut to three bins (pi_beta = 0.4, 0.4, 0.2)"
+_kl = expect_float(_kl_of([0.5, 0.25, 0.25], toy_actions, _edges3, _on3), "kl_to_behavior")
+record("q3_visible/kl_no_zeros", _kl)
+expect_close(_kl, 0.5 * np.log(0.5 / 0.4) + 0.25 * np.log(0.25 / 0.4) + 0.25 * np.log(0.25 / 0.2),
+             f"kl_to_behavior of pi = [0.5, 0.25, 0.25] {_on3}: sum pi log(pi / pi_beta) over the bins, "
+             "natural log, with the log's estimated pi_beta (not the policy) in the denominator")
+_kl = expect_float(_kl_of([0.4, 0.4, 0.2], toy_actions, _edges3, _on3), "kl_to_behavior")
+record("q3_visible/kl_clone", _kl)
+expect_close(_kl, 0.0, f"kl_to_behavior of pi = pi_beta {_on3} should be 0: a distribution does not "
+             "diverge from itself")
+# The zero bins, each against a nearby case without that zero: the value at the zero is the value
+# the nearby case tends to. Near the policy's zero, a sliver eps of the policy moved onto the bin;
+# near the log's zero, a log of a million actions with 1 in the last bin (pi_beta 1e-6 there).
+_eps = 1e-9
+_near_log = np.repeat([0.25, 0.75, 1.25, 1.75], [400_000, 400_000, 199_999, 1])
+_near = "on a log where the last bin holds 1 action in a million"
+# 1. a bin the policy does not use, which the log did try
+_kl0 = _kl_of([0.5, 0.5, 0.0], toy_actions, _edges3, _on3)
+_kl1 = expect_float(_kl_of([0.5 - _eps / 2, 0.5 - _eps / 2, _eps], toy_actions, _edges3, _on3),
+                    "kl_to_behavior")
+record("q3_visible/kl_unused_bin_is_inf", bool(np.isinf(_kl0)))
+_msg = (f"kl_to_behavior {_on3} of pi = [0.5, 0.5, 0] should be the limit of its value as pi's mass p on "
+        f"the third bin shrinks to 0, but at p = {_eps:g} your function gives {_kl1:.6f} and at p = 0 "
+        f"{_kl0}: work out the limit of p log(p / q) as p -> 0 with q > 0 fixed")
+assert np.isfinite(_kl0), _msg
+record("q3_visible/kl_unused_bin", float(_kl0))
+expect_close(_kl0, _kl1, _msg, atol=1e-6)
+# 2. a bin neither the policy nor the log uses
+_kl0 = _kl_of([0.5, 0.5, 0.0, 0.0], toy_actions, toy_edges, "on the toy log")
+_kl1 = expect_float(_kl_of([0.5, 0.5, 0.0, 0.0], _near_log, toy_edges, _near), "kl_to_behavior")
+record("q3_visible/kl_unused_unlogged_is_inf", bool(np.isinf(_kl0)))
+_msg = (f"kl_to_behavior of pi = [0.5, 0.5, 0, 0] on the toy log should be the limit of its value as the "
+        f"log's mass q on the last bin (which this policy does not use) shrinks to 0, but at q = 1e-6 your "
+        f"function gives {_kl1:.6f} and at q = 0 {_kl0}: work out the limit, as q -> 0, of what a bin with "
+        "p = 0 < q contributes")
+assert np.isfinite(_kl0), _msg
+record("q3_visible/kl_unused_unlogged", float(_kl0))
+expect_close(_kl0, _kl1, _msg, atol=1e-6)
+# 3. a bin the policy uses, which the log never tried
+_kl0 = _kl_of([0.0, 0.0, 0.5, 0.5], toy_actions, toy_edges, "on the toy log")
+_kl1 = expect_float(_kl_of([0.0, 0.0, 0.5, 0.5], _near_log, toy_edges, _near), "kl_to_behavior")
+record("q3_visible/kl_used_unlogged_is_inf", bool(np.isinf(_kl0)))
+assert _kl0 >= _kl1, (
+    f"kl_to_behavior of pi = [0, 0, 0.5, 0.5] on the toy log (whose last bin, where pi puts 0.5, the log "
+    f"never tried) is {_kl0}, smaller than the {_kl1:.4f} your function gives {_near}: the value at q = 0 "
+    "is the limit as the log's mass q on that bin shrinks to 0; work out the limit of p log(p / q) as "
+    "q -> 0 with p = 0.5 fixed")
+del _kl_of, _near_log
 print("TODO 3: visible checks passed; hidden checks run when your notebook is graded.")
 
 # %% nbgrader={"grade": true, "grade_id": "q3_hidden", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
@@ -434,6 +480,9 @@ for _log_id in range(3):
     _pis = [_counts / 128.0,                                            # the behavior policy itself
             _in_log, _everywhere / _everywhere.sum(),
             np.eye(12)[int(_rng.integers(1, 11))]]                      # deterministic
+    _sliver = _in_log * (1 - 1e-6)
+    _sliver[int(_rng.choice([0, 11]))] = 1e-6                           # a sliver on a never-logged bin
+    _pis.append(_sliver)
     _runs += [(_a, _t, _pi) for _pi in _pis]
 
 
@@ -461,14 +510,16 @@ finally:
 del _graders_pi_beta, _graders_in_support
 for (_a, _t, _pi), (_ood, _kl) in zip(_runs, _outs):
     _ood = expect_float(_ood, "ood_mass")
-    assert _kl is not None and not np.isnan(_kl), "kl_to_behavior returned nan: 0 log 0 counts as 0"
+    assert _kl is not None and not np.isnan(_kl), ("kl_to_behavior returned nan on a random log and "
+                                                   "policy: it should never be nan (see its docstring)")
     _cases.append((_a, _t, _pi, _ood, float(_kl)))
 _oods = np.array([c[3] for c in _cases])
 _kls = np.array([c[4] for c in _cases])
-_hint = ("ood_mass / kl_to_behavior differ from the reference on random logs and policies, computed with "
-         "a correct in_support and estimate_pi_beta (so it is TODO 3's own code): weigh the OOD bins by "
-         "the policy, keep bins at the threshold in support, 0 log 0 = 0, inf where the policy uses a "
-         "bin the log never tried")
+_hint = ("ood_mass / kl_to_behavior differ from the reference on random logs and policies (some with zero "
+         "bins of every kind, one with a tiny but positive mass on a bin the log never tried), computed "
+         "with a correct in_support and estimate_pi_beta (so it is TODO 3's own code): weigh the OOD bins "
+         "by the policy, keep bins at the threshold in support, and recheck your decision for each kind "
+         "of zero bin against the limits in the TODO's hints (a probability is 0 only when it is 0)")
 record("q3_hidden/ood", _oods, hint=_hint)
 record("q3_hidden/kl_is_inf", np.isinf(_kls).astype(float), hint=_hint)
 record("q3_hidden/kl_finite", np.where(np.isinf(_kls), 0.0, _kls), hint=_hint)
@@ -483,7 +534,8 @@ def _ref_shift(a, t, pi):
 for _a, _t, _pi, _ood, _kl in _cases:
     _want_ood, _want_kl = _ref_shift(_a, _t, _pi)
     expect_close(_ood, _want_ood, "ood_mass differs from the reference on a random log and policy")
-    assert np.isinf(_kl) == np.isinf(_want_kl), "kl_to_behavior: inf exactly where the policy leaves the log"
+    assert np.isinf(_kl) == np.isinf(_want_kl), ("kl_to_behavior is infinite where the reference is finite, "
+                                                 "or finite where it is infinite, on a random log and policy")
     if np.isfinite(_want_kl):
         expect_close(_kl, _want_kl, "kl_to_behavior differs from the reference on a random log and policy")
 ### END HIDDEN TESTS

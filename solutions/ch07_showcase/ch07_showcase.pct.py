@@ -150,14 +150,47 @@ record("q1_visible/line", q)
 expect_array(q, (2, 3), "fit_value_model (rows = contexts, columns = actions)")
 expect_close(q, [[0, 1, 2], [0, 1, 2]], "without ridge the line through the log is q = a, in both contexts "
              "(regress on the logged rewards, not reward / action_probs, and tabulate every (x, a) pair)")
-# With ridge 1 the minimiser of L(w) on this toy is w = (4/19, 14/19) (check it by hand: Phi has
-# rows (1, 0), (1, 1), (1, 1), (1, 2) and r = (0, 1, 1, 2)).
-q = fit_value_model(toy_log, toy_features, 2, 3, 1.0)
-record("q1_visible/ridge", q)
-expect_array(q, (2, 3), "fit_value_model with ridge")
-expect_close(q, np.tile([4 / 19, 18 / 19, 32 / 19], (2, 1)), "with ridge 1 the minimiser of L(w) is "
-             "w = (4/19, 14/19), so q = w0 + w1 a = (4/19, 18/19, 32/19): differentiate both terms of L "
-             "(each gives a factor 2), and the penalty adds lambda once per weight, not N times")
+
+
+# With ridge, the check does not need the answer: your table gives your w (q = w0 + w1 a), and
+# your w minimises the markdown's L(w) exactly when L's gradient there is 0, measured here by
+# finite differences of L itself.
+def _toy_loss(w, ridge):
+    phi = toy_features(toy_log["observations"], toy_log["actions"])      # (4, 2)
+    return float(np.sum((phi @ w - toy_log["rewards"]) ** 2) + ridge * w @ w)
+
+
+_right_at = []
+for _ridge in (1.0, 2.0):
+    q = fit_value_model(toy_log, toy_features, 2, 3, _ridge)
+    record(f"q1_visible/ridge_{_ridge:g}", q)
+    expect_array(q, (2, 3), f"fit_value_model with ridge {_ridge:g}")
+    _w = np.array([q[0, 0], q[0, 1] - q[0, 0]])                          # your (w0, w1)
+    expect_close(q, np.tile(_w[0] + _w[1] * np.arange(3), (2, 1)), f"with ridge {_ridge:g} the table should "
+                 "still be featurize(x, a) @ w for one w: a line in a, the same in both contexts")
+    _grad = np.array([(_toy_loss(_w + 1e-5 * e, _ridge) - _toy_loss(_w - 1e-5 * e, _ridge)) / 2e-5
+                      for e in np.eye(2)])
+    if np.abs(_grad).max() > 1e-5:
+        # is the gradient along your w (only the amount of shrinkage is off), and which way?
+        _along = abs(_grad @ _w) / (np.linalg.norm(_grad) * np.linalg.norm(_w) + 1e-300) > 1 - 1e-6
+        if _along and _grad @ _w < 0:
+            _why = ("L still falls if your whole w is scaled up, so your fit shrinks the weights more than "
+                    "L's penalty asks for")
+        elif _along:
+            _why = ("L still falls if your whole w is scaled down, so your fit shrinks the weights less than "
+                    "L's penalty asks for (or not at all, or it even grows them)")
+        else:
+            _why = ("The gradient does not point along your w, so more than the overall amount of shrinkage "
+                    "is off: recheck the gradient of each term of L, and that every weight is penalised, the "
+                    "constant one too")
+        if _right_at:
+            _why += ("; your fit is right at ridge 1, so your penalty does not change with lambda the way "
+                     "L's lambda ||w||^2 does")
+        raise AssertionError(f"with ridge {_ridge:g} your w = {_w.round(4).tolist()} (read off your table) is not "
+                             f"the minimiser of L(w): L's gradient there is {_grad.round(4).tolist()}, not 0. "
+                             + _why)
+    _right_at.append(_ridge)
+del _toy_loss, _right_at
 print("TODO 1: visible checks passed; hidden checks run when your notebook is graded.")
 
 # %% nbgrader={"grade": true, "grade_id": "q1_hidden", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
@@ -179,7 +212,9 @@ for _i, (_log, _feat, _X, _A, _ridge) in enumerate(_cases):
     record(f"q1_hidden/case{_i}", _out, rtol=1e-5, atol=1e-7,
            hint="fit_value_model differs from the reference on a random log (random features, a mean "
                 "reward far from 0, ridge from 0.001 to 2): regress the logged rewards themselves on the "
-                "features, add ridge * I once, and tabulate featurize(x, a) @ w for every pair")
+                "features, recheck your derivation of the minimiser of L(w) for any lambda, compute in "
+                "float64 (numpy's default; float32 loses too many digits here), and tabulate "
+                "featurize(x, a) @ w for every pair")
     _outs.append(_out)
 ### REFERENCE (in-kernel check for plain nbgrader; the course grader compares the records)
 def _ref_fit(log, feat, X, A, ridge):
