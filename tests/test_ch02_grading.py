@@ -79,6 +79,22 @@ MUTANTS = [
     ("q3_next_naive_without_the_climb", "q3", "q3_overestimation",
      "next_naive = float(naive_td_target(r, q_later, t, gamma)[0])",
      "next_naive = float(naive_td_target(r, q, t, gamma)[0])"),
+    # the first logged action's value, not the best logged one's (escaped at ~6% of seeds
+    # before the fixed hidden next states where the first logged action is not the best)
+    ("q3_honest_first_logged_action", "q3", "q3_overestimation",
+     "    honest = float(in_data_td_target(r, q, m, t, gamma)[0])",
+     "    honest = float(gamma * q[0, np.argmax(m[0])])"),
+    # the logged values masked with 0 by hand (the fixed all-negative next state)
+    ("q3_honest_masked_with_zero", "q3", "q3_overestimation",
+     "    honest = float(in_data_td_target(r, q, m, t, gamma)[0])",
+     "    honest = float(gamma * (q * m).max())"),
+    # only an unlogged max climbs: the text and docstring say the action the max picked climbs
+    ("q3_climbs_only_if_unlogged", "q3", "q3_overestimation",
+     "    q_later[0, np.argmax(q[0])] = climbed_to ",
+     "    if not m[0, np.argmax(q[0])]:\n        q_later[0, np.argmax(q[0])] = climbed_to "),
+    # the climb written into the caller's q_row (np.asarray does not copy a float array)
+    ("q3_climbs_in_the_callers_array", "q3", "q3_overestimation",
+     "    q_later = q.copy()", "    q_later = q"),
     ("q4_max_of_mean", "q4", "q4_max_bias",
      "noisy.max(axis=1).mean() - q_true.max()", "noisy.mean(axis=0).max() - q_true.max()"),
     ("q4_minus_mean_not_max", "q4", "q4_max_bias",
@@ -110,6 +126,10 @@ MUTANTS = [
 # without calling TODO 1 or 2 (the grader's TD targets are then unused), or calling them by
 # keyword (the grader's targets take the documented parameter names).
 HONEST = [
+    ("ok_q3_returns_a_list", "q3", "q3_overestimation", _WORKED_RETURN,
+     "    return [naive, honest, gap, next_naive]"),
+    ("ok_q3_returns_an_array", "q3", "q3_overestimation", _WORKED_RETURN,
+     "    return np.array([naive, honest, gap, next_naive])"),
     ("ok_q3_worked_example_by_hand", "q3", "q3_overestimation", _WORKED_RETURN,
      "    q, m = np.asarray(q_row, dtype=float), np.asarray(logged_row, dtype=bool)\n"
      "    return gamma * q.max(), gamma * q[m].max(), gamma * (q.max() - q[m].max()), gamma * climbed_to"),
@@ -140,7 +160,22 @@ LOSES = {
     "q1_zeroes_q_next_in_place": {"q1_hidden"},                          # FQI builds a fresh q_next
     "q2_bootstraps_terminals": {"q2_hidden"},                            # before: + q3_hidden, q5_hidden
     "q5_own_target_bootstraps_terminals": {"q5_hidden", "q6_spiral"},
+    "q3_honest_first_logged_action": {"q3_hidden"},
+    "q3_honest_masked_with_zero": {"q3_hidden"},
+    "q3_climbs_only_if_unlogged": {"q3_hidden"},
+    "q3_climbs_in_the_callers_array": {"q3_visible", "q3_hidden"},   # not q8: the check passes a copy
 }
+
+# TODO 5 computed in float32: its small hidden case is within float32 rounding of the 1e-6
+# tolerance (it passes at some seeds), but the corridor's diverging spiral amplifies the
+# rounding by percents; the feedback says so rather than blaming TODO 1 or 5's checks.
+_FQI_SETUP = "    gram = phi_sa.T @ phi_sa + ridge * np.eye(H)                      # (H, H)\n    w = np.zeros(H)"
+OTHER = [
+    ("x_q5_float32", "q5", "q5_fitted_q_iteration", _FQI_SETUP,
+     "    phi_sa, phi_next = np.asarray(phi_sa, np.float32), np.asarray(phi_next, np.float32)\n"
+     "    rewards, gamma, ridge = np.asarray(rewards, np.float32), np.float32(gamma), np.float32(ridge)\n"
+     "    gram = phi_sa.T @ phi_sa + ridge * np.eye(H, dtype=np.float32)\n    w = np.zeros(H, np.float32)"),
+]
 
 
 def mutate(grade_id: str, old: str, new: str) -> nbformat.NotebookNode:
@@ -150,7 +185,7 @@ def mutate(grade_id: str, old: str, new: str) -> nbformat.NotebookNode:
 
 @pytest.fixture(scope="module")
 def graded(tmp_path_factory):
-    return grade_mutants(LAB, MUTANTS + HONEST, tmp_path_factory)
+    return grade_mutants(LAB, MUTANTS + HONEST + OTHER, tmp_path_factory)
 
 
 def lost(graded, student) -> set:
@@ -207,7 +242,8 @@ def test_hidden_checks_catch_what_visible_checks_miss(graded):
     """These wrong answers pass every visible check and lose only hidden points."""
     for student in ("q1_max_over_whole_batch", "q1_zeroes_q_next_in_place", "q2_bootstraps_terminals",
                     "q3_hard_coded_to_lecture", "q3_four_numbers_hard_coded",
-                    "q3_worked_example_hard_coded_gamma", "q5_ridge_doubled", "q4_hard_coded_to_visible", "q5_own_target_bootstraps_terminals"):
+                    "q3_worked_example_hard_coded_gamma", "q3_honest_first_logged_action",
+                    "q3_honest_masked_with_zero", "q3_climbs_only_if_unlogged", "q5_ridge_doubled", "q4_hard_coded_to_visible", "q5_own_target_bootstraps_terminals"):
         got = cells(graded[student])
         visible = [c for c in got if c.startswith(student[:2]) and c.endswith("visible")]
         assert visible and all(got[c] > 0 for c in visible), (student, got)
@@ -241,3 +277,24 @@ def test_feedback_blames_todo_1_where_the_check_runs_it_and_nowhere_else(graded)
 def test_feedback_of_a_wrong_todo_3_names_todo_3(graded):
     text = verdict("q3_sign_flipped", "q3_hidden")
     assert text.startswith("✘ failed") and "depends on" not in text and "TODO 3" in text, text
+
+
+def test_a_mutated_input_is_blamed_on_worked_example_not_on_overestimation(graded):
+    text = verdict("q3_climbs_in_the_callers_array", "q3_visible")
+    assert text.startswith("✘ failed") and "worked_example changed the q_row" in text, text
+    assert "overestimation" not in text, text
+
+
+def test_a_list_return_is_not_told_it_returned_the_wrong_thing(graded):
+    for gid in ("q3_visible", "q3_hidden"):
+        assert verdict("ok_q3_returns_a_list", gid).startswith("✔ passed"), gid
+
+
+def test_float32_fqi_loses_the_spiral_and_is_told_why(graded):
+    """float32 is off by ~1e-7 relative on TODO 5's small hidden case (so q5_hidden, at 1e-6,
+    may go either way with the seed) and by percents on the diverging spiral."""
+    got = lost(graded, "x_q5_float32")
+    assert "q6_spiral" in got and got <= {"q5_hidden", "q6_spiral"}, graded["x_q5_float32"]
+    for gid in sorted(got):
+        text = verdict("x_q5_float32", gid)
+        assert text.startswith("✘ failed") and "float32" in text, (gid, text)

@@ -214,7 +214,8 @@ for _case, _out in _cases:
 # Write `overestimation` (naive minus honest target, per transition) with your two
 # functions. Then write `worked_example`, which tells the lecture's story for **any**
 # next state: the two targets, their gap, and the naive target one iteration later,
-# once the unlogged action the max picked has climbed to `climbed_to`.
+# once the action the max picked has climbed to `climbed_to` (in the lecture the unlogged
+# $a_0$; where the max picks a logged action, that action climbs).
 # - Call your functions (a single transition with $r = 0$, not terminal): hidden checks
 #   run `worked_example` on other values of $Q(s',\cdot)$, the support and $\gamma$.
 
@@ -238,6 +239,7 @@ def worked_example(q_row, logged_row, gamma, climbed_to):
     gamma:      float discount
     climbed_to: float, the value the action picked by the naive max climbs to next
                 iteration (above every current value; the other actions keep theirs)
+                q_row and logged_row are the caller's arrays: leave them unchanged
     returns:    (naive, honest, gap, next_naive), four floats: this iteration's naive
                 and in-data targets, how much the max inflates the target, and the naive
                 target next iteration
@@ -261,8 +263,13 @@ logged_lecture = np.array([[False, True, False]])
 
 # %% nbgrader={"grade": true, "grade_id": "q3_visible", "locked": true, "points": 1, "schema_version": 3, "solution": false, "task": false}
 # Visible checks for TODO 3: the lecture's numbers (a0 climbs from 9 to 11).
-res = worked_example(q_lecture[0], logged_lecture[0], 0.95, 11.0)
-assert isinstance(res, tuple) and len(res) == 4, "worked_example should return (naive, honest, gap, next_naive)"
+_q_row, _logged_row = q_lecture[0].copy(), logged_lecture[0].copy()
+res = worked_example(_q_row, _logged_row, 0.95, 11.0)
+assert np.array_equal(_q_row, q_lecture[0]) and np.array_equal(_logged_row, logged_lecture[0]), (
+    "worked_example changed the q_row or logged_row it was given (the caller's array): make the climb "
+    "on a copy (np.asarray(q_row, dtype=float) is q_row itself when q_row is already a float array)")
+assert (isinstance(res, (tuple, list)) or (isinstance(res, np.ndarray) and res.ndim == 1)) and len(res) == 4, (
+    "worked_example should return four numbers, (naive, honest, gap, next_naive)")
 lecture_naive, lecture_honest, lecture_gap, lecture_next_naive = res
 print(f"naive {lecture_naive:.4g}, honest {lecture_honest:.4g}, gap {lecture_gap:.4g}, "
       f"next naive {lecture_next_naive:.4g}")
@@ -301,7 +308,10 @@ def _graders_in_data(rewards, q_next, next_support, terminals, gamma):
 _theirs = {_k: globals().get(_k) for _k in ("naive_td_target", "in_data_td_target")}
 naive_td_target, in_data_td_target = _graders_naive, _graders_in_data
 # worked_example on other next states: 3 to 5 actions, some logged, the max usually on an
-# unlogged one (as in the lecture), once on a logged one (gap 0); the climb is above every value.
+# unlogged one (as in the lecture), once on a logged one (gap 0; that action climbs, as the
+# docstring says); the climb is above every value. Then two fixed next states (at every seed)
+# where the first logged action is not the best logged one and the max is unlogged and not
+# a0, one of them with every value negative (a mask with 0, not -inf, lifts the honest target).
 _examples = []
 for _A in (3, 4, 5, 4):
     _row = _rng.normal(4.0, 3.0, size=_A)
@@ -310,14 +320,23 @@ for _A in (3, 4, 5, 4):
     if len(_examples) == 3:
         _lg[np.argmax(_row)] = True
     _examples.append((_row, _lg, float(_rng.uniform(0.5, 0.99)), float(_row.max() + _rng.uniform(0.5, 3.0))))
+for _row, _lg in [([1.0, 8.0, 3.0, 5.0, 2.0], [True, False, False, True, False]),
+                  ([-3.0, -1.0, -6.0, -2.0], [True, False, False, True])]:
+    _row = np.array(_row)
+    _examples.append((_row, np.array(_lg), float(_rng.uniform(0.5, 0.99)),
+                      float(_row.max() + _rng.uniform(0.5, 3.0))))
+_passed = [(_row.copy(), _lg.copy()) for _row, _lg, _g, _c in _examples]
 try:
     _out = overestimation(*_case)
-    _worked = [worked_example(_row.copy(), _lg.copy(), _g, _c) for _row, _lg, _g, _c in _examples]
+    _worked = [worked_example(_rp, _lp, _g, _c) for (_rp, _lp), (_row, _lg, _g, _c) in zip(_passed, _examples)]
 finally:
     globals().update(_theirs)
 del _graders_naive, _graders_in_data
+assert all(np.array_equal(_rp, _e[0]) and np.array_equal(_lp, _e[1]) for (_rp, _lp), _e in zip(_passed, _examples)), (
+    "worked_example changed the q_row or logged_row it was given (the caller's array): make the climb on a copy")
 for _i, _res in enumerate(_worked):
-    assert isinstance(_res, tuple) and len(_res) == 4, "worked_example should return (naive, honest, gap, next_naive)"
+    assert (isinstance(_res, (tuple, list)) or (isinstance(_res, np.ndarray) and _res.ndim == 1)) and len(_res) == 4, (
+        "worked_example should return four numbers, (naive, honest, gap, next_naive)")
     record(f"q3_hidden/worked_example{_i}", np.array([expect_float(_v, "worked_example") for _v in _res]),
            hint="worked_example differs from the reference on another next state, run with correct TD targets "
                 "(so it is TODO 3's own code): compute each number with your functions from q_row, "
@@ -588,7 +607,8 @@ for _ins, _res in _runs:
     expect_array(_y, (6,), "mean_targets")
     _hint = (f"fitted_q_iteration(in_sample={_ins}) differs from the reference on random features, run with "
              "correct TD targets (so it is TODO 5's own loop): check the ridge term, which target in_sample "
-             "picks, that terminals and next_support are passed through, and when you record the mean target")
+             "picks, that terminals and next_support are passed through, when you record the mean target, and "
+             "that you compute in float64 (NumPy's default), not float32")
     record(f"q5_hidden/targets_in_sample_{_ins}", _y, hint=_hint)
     record(f"q5_hidden/w_in_sample_{_ins}", np.asarray(_w, dtype=float), hint=_hint)
     _cases.append((_ins, _w, _y))
@@ -708,11 +728,14 @@ print(f"in-data ever above the bound: {int((finals[:, 1] > value_bound).sum())}/
 expect_array(naive_curve, (N_ITERS,), "naive_curve")
 expect_array(in_data_curve, (N_ITERS,), "in_data_curve")
 record("q6_spiral/naive_curve", naive_curve,
-       hint="naive FQI on the corridor log differs from the reference: it runs your naive_td_target (TODO 1) "
-            "in your fitted_q_iteration (TODO 5); if either failed its checks, fix it first")
+       hint="naive FQI's mean targets on the corridor log differ from the reference's (beyond a relative "
+            "1e-6): it runs your naive_td_target (TODO 1) in your fitted_q_iteration (TODO 5). If either "
+            "failed its checks, fix it first; if both passed, check that TODO 5 computes in float64 (NumPy's default), "
+            "not float32: the diverging naive spiral amplifies rounding errors")
 record("q6_spiral/in_data_curve", in_data_curve,
-       hint="in-data FQI on the corridor log differs from the reference: it runs your in_data_td_target "
-            "(TODO 2) in your fitted_q_iteration (TODO 5); if either failed its checks, fix it first")
+       hint="in-data FQI's mean targets on the corridor log differ from the reference's (beyond a relative "
+            "1e-6): it runs your in_data_td_target (TODO 2) in your fitted_q_iteration (TODO 5). If either "
+            "failed its checks, fix it first; if both passed, check that TODO 5 computes in float64 (NumPy's default), not float32")
 assert naive_curve[-1] > value_bound, (
     f"naive FQI should end above r_max/(1-gamma) = {value_bound:g} (a value no policy can earn); "
     f"got {naive_curve[-1]:.3g}: does your naive target (TODO 1) max over all actions?")
@@ -721,7 +744,8 @@ assert np.all(np.diff(naive_curve[5:]) > 0), ("naive mean targets should keep gr
 expect_array(ood_share, (N_ITERS,), "ood_share")
 record("q6_spiral/ood_share", ood_share, atol=1e-9,
        hint="the naive greedy policy's choices on the corridor log differ from the reference: they come from "
-            "your fitted_q_iteration (TODO 5) and naive_td_target (TODO 1); if either failed its checks, fix it first")
+            "your fitted_q_iteration (TODO 5) and naive_td_target (TODO 1). If either failed its checks, fix it "
+            "first; if both passed, check that TODO 5 computes in float64 (NumPy's default), not float32")
 assert ood_share[-1] > ood_share[0] and ood_share[2:].min() >= 0.8, (
     "the naive greedy next action should leave the data in at least 80% of the backups from the third fit "
     f"on, and more often at the end than after the first fit; got {np.round(ood_share, 2)}: check that "
