@@ -313,3 +313,45 @@ def test_demo_has_a_static_fallback(ref):
     bundle = box._repr_mimebundle_()[0]
     assert "application/vnd.jupyter.widget-view+json" in bundle
     assert bundle["image/png"].startswith(b"\x89PNG")
+
+
+def _cell_source(grade_id):
+    import jupytext
+    from conftest import REPO
+    nb = jupytext.read(REPO / "solutions" / LAB / f"{LAB}.pct.py", fmt="py:percent")
+    return next(c.source for c in nb.cells if c.metadata.get("nbgrader", {}).get("grade_id") == grade_id)
+
+
+def _loop_penalty(q_values, actions, alpha):
+    """A correct cql_penalty written as a Python loop over the batch's rows (slow)."""
+    rows = [torch.logsumexp(q_values[i], dim=0) - q_values[i, actions[i]] for i in range(len(actions))]
+    return alpha * torch.stack(rows).mean()
+
+
+def test_todo4s_visible_check_warns_a_correct_loop_over_rows_that_it_is_too_slow(ref):
+    """A loop over rows is right but makes the notebook time out: its visible check says so
+    (and why); the reference, and a vectorised variant, pass it."""
+    source = _cell_source("q4_visible")
+
+    def run(penalty):
+        exec(compile(source, "<q4_visible>", "exec"), {**ref, "cql_penalty": penalty})
+
+    run(ref["cql_penalty"])
+    run(_penalty)                                   # this file's own, stable by hand
+    with pytest.raises(AssertionError, match="correct but slow.*not a Python loop over its rows"):
+        run(_loop_penalty)
+
+
+def test_the_speed_checks_count_of_calls_is_the_labs(ref):
+    """The visible check's '5 + 1 + 4 * 3' trainings: the benchmark's seeds, the full log, the alpha sweep."""
+    assert "(5 + 1 + 4 * 3)" in _cell_source("q4_visible")
+    assert ref["N_SEEDS"] == 5 and len(ref["ALPHAS"]) == 4 and len(ref["seeds"][:3]) == 3
+
+
+def test_the_demo_of_a_blank_lab_raises_not_implemented():
+    """The blank lab stops at train_all (TODO 4) in the beliefs cell: trained_full is pre-named,
+    and the demo raises NotImplementedError, not a NameError."""
+    demo = _cell_source("demo")
+    with pytest.raises(NotImplementedError, match="finish TODOs 2, 4 and 5"):
+        exec(compile(demo, "<demo>", "exec"), {"trained_full": None, "capstone": capstone, "score_mean": None})
+    assert "trained_full = None" in _cell_source("beliefs")

@@ -590,6 +590,11 @@ for _scores, _mean, _std in _cases:
 # - The soft max is over **actions** (dim 1); the data term is only the logged action's
 #   value. Average over the batch and multiply by `alpha` once.
 # - Stay in torch (no `.item()`, numpy or `.detach()`): `capstone.cql_q` differentiates it.
+# - Compute it for the whole batch at once, with torch operations on the (B, A) tensor,
+#   not a Python loop over its rows: `capstone.cql_q` calls it on the whole log (hundreds of
+#   rows) about 5,400 times in this lab (300 iterations in each of 18 trainings), and a
+#   loop over rows can make the notebook run longer than grading allows. The visible checks
+#   time one call.
 
 # %% nbgrader={"grade": false, "grade_id": "q4_cql_penalty", "locked": false, "schema_version": 3, "solution": true, "task": false}
 def cql_penalty(q_values, actions, alpha):
@@ -639,6 +644,30 @@ record("q4_visible/gradient", q.grad.numpy())
 expect_close(q.grad.numpy(), [[-2 / 3, 1 / 3, 1 / 3]], "the gradient at Q = (1, 1, 1), a0 logged, should "
              "be softmax - onehot = (-2/3, 1/3, 1/3): every action pushed down by its softmax weight, "
              "the logged one pulled up by 1")
+# Speed: one call (and its gradient) on a batch the size of the log, timed against a plain
+# torch operation on the same batch (the best of 5, so a busy machine does not count).
+import time as _time
+_B = int(len(data["actions"]))
+_qb = torch.as_tensor(np.random.default_rng(0).normal(-30.0, 10.0, (_B, 4)))
+_ab = torch.as_tensor(np.random.default_rng(1).integers(0, 4, _B))
+_yours = _plain = float("inf")
+for _rep in range(6):
+    _qt = _qb.clone().requires_grad_(True)
+    _t0 = _time.perf_counter()
+    ((_qt * _qt).mean()).backward()
+    _t1 = _time.perf_counter()
+    _qt = _qb.clone().requires_grad_(True)
+    cql_penalty(_qt, _ab, 1.0).backward()
+    _t2 = _time.perf_counter()
+    if _rep > 0:                                              # the first round warms up
+        _plain, _yours = min(_plain, _t1 - _t0), min(_yours, _t2 - _t1)
+_calls = capstone.CQL_ITERS * capstone.CQL_STEPS * (5 + 1 + 4 * 3)   # 5 seeds, the full log, the alpha sweep
+assert not (_yours > 2e-3 and _yours > 50 * _plain), (
+    f"cql_penalty is correct but slow: one call and its gradient on a batch of {_B} rows (the log's size) "
+    f"took {1e3 * _yours:.1f} ms, {_yours / _plain:.0f} times a plain torch operation on the same batch. This lab "
+    f"calls it about {_calls} times, about {_calls * _yours / 60:.1f} min at this speed, and grading stops a "
+    "notebook that runs too long. Compute it for the whole batch at once, with torch operations on the (B, A) "
+    "tensor, not a Python loop over its rows")
 print("TODO 4: visible checks passed; hidden checks run when your notebook is graded.")
 
 # %% nbgrader={"grade": true, "grade_id": "q4_hidden", "locked": true, "points": 2, "schema_version": 3, "solution": false, "task": false}
@@ -921,6 +950,7 @@ expect_close(score_std, _per_seed.std(axis=1), "the benchmark's std over seeds d
 
 # %% nbgrader={"grade": false, "grade_id": "beliefs", "locked": true, "schema_version": 3, "solution": false, "task": false}
 # Given: what each value method believes the start is worth, and what it gets (full log).
+trained_full = None   # filled by your functions below
 trained_full = capstone.train_all(data, cql_penalty, awr_weights, awr_policy)
 gamma = capstone.GAMMA
 print("method                   believes Q(S, its action)   its episodes are worth (discounted)")
@@ -1002,6 +1032,9 @@ for k in range(len(LEASHES)):
 
 # %% nbgrader={"grade": false, "grade_id": "demo", "locked": true, "schema_version": 3, "solution": false, "task": false}
 # Given: the interactive demo, with your evaluate (a static figure is shown where widgets cannot run).
+if trained_full is None:
+    raise NotImplementedError("the demo drives the methods trained in the cell that compares beliefs with "
+                              "returns: finish TODOs 2, 4 and 5, then run the notebook from the top")
 capstone.drive_demo(trained_full, evaluate,
                     None if score_mean is None else dict(zip(NAMES, zip(score_mean, score_std))))
 
