@@ -251,9 +251,10 @@ def _ch02_data(seed: int) -> dict:
     return datasets.resolve(generator)(**(kwargs if seed < 0 else {**kwargs, "seed": seed}))
 
 
-def ch02_fqi(data: dict, feature_seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """(naive mean targets (n_iters,), in-data mean targets (n_iters,)) of linear fitted
-    Q-iteration on the corridor log with the lab's random ReLU features (cell "fqi_run")."""
+def _ch02_design(data: dict, feature_seed: int):
+    """What every fit of linear FQI on the corridor log reuses (cell "fqi_run"): rewards r (B,),
+    terminals (B,), features P of the logged pairs (B, H) and P2 of every next pair (B, A, H),
+    the next pairs the log holds (B, A), and the ridge solve y -> w (H, B)."""
     from labkit import CorridorEnv, support_mask
     from labkit.features import random_relu_features
     env = CorridorEnv()
@@ -266,6 +267,13 @@ def ch02_fqi(data: dict, feature_seed: int) -> tuple[np.ndarray, np.ndarray]:
     P2 = np.stack([phi(s2, np.full(s2.size, m)) for m in moves], 1)            # (B, A, H)
     logged = support_mask(s, a, S, A)[s2]                                      # (B, A)
     fit = np.linalg.solve(P.T @ P + CH02_RIDGE * np.eye(P.shape[1]), P.T)     # (H, B): y -> w
+    return r, done, P, P2, logged, fit
+
+
+def ch02_fqi(data: dict, feature_seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(naive mean targets (n_iters,), in-data mean targets (n_iters,)) of linear fitted
+    Q-iteration on the corridor log with the lab's random ReLU features (cell "fqi_run")."""
+    r, done, P, P2, logged, fit = _ch02_design(data, feature_seed)
     curves = []
     for in_data in (False, True):
         w, mean = np.zeros(P.shape[1]), np.zeros(CH02_ITERS)
@@ -301,19 +309,8 @@ def ch02_greedy_trace(data: dict, feature_seed: int) -> tuple[np.ndarray, np.nda
     """Cell "fqi_greedy": after each naive fit k = 1 ... n_iters, over the non-terminal
     backups, (the fraction whose greedy next action a* = argmax_a Q(s', a) the log never
     took at s', the mean lead max_a Q(s', a) - max over logged a of Q(s', a))."""
-    from labkit import CorridorEnv, support_mask
-    from labkit.features import random_relu_features
-    env = CorridorEnv()
-    S, A = env.observation_space.n, env.action_space.n
-    moves = np.array(CorridorEnv.MOVES)
-    phi = random_relu_features(CH02_FEATURES, feature_seed, S)
-    s, a, s2 = data["observations"], data["actions"], data["next_observations"]
-    r, done = data["rewards"], np.asarray(data["terminals"], bool)
-    P = phi(s, moves[a])                                                       # (B, H)
-    P2 = np.stack([phi(s2, np.full(s2.size, m)) for m in moves], 1)            # (B, A, H)
-    logged = support_mask(s, a, S, A)[s2]                                      # (B, A)
-    fit = np.linalg.solve(P.T @ P + CH02_RIDGE * np.eye(P.shape[1]), P.T)     # (H, B): y -> w
-    live, rows = ~done, np.arange(s2.size)
+    r, done, P, P2, logged, fit = _ch02_design(data, feature_seed)
+    live, rows = ~done, np.arange(len(r))
     w, frac, lead = np.zeros(P.shape[1]), np.zeros(CH02_ITERS), np.zeros(CH02_ITERS)
     for k in range(CH02_ITERS):
         w = fit @ (r + CH02_GAMMA * np.where(done, 0.0, (P2 @ w).max(1)))
